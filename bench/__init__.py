@@ -1,0 +1,1 @@
+"""Shipped suites (``bench/suites/*.toml``) and speed benchmarks (``bench/bench_*.py``)."""

@@ -1,0 +1,7 @@
+"""``python -m compare`` is the ``lanebench`` command."""
+
+import sys
+
+from compare.cli import main
+
+sys.exit(main())

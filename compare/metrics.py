@@ -1,0 +1,98 @@
+"""Metrics of one run, the same definitions for every controller.
+
+Integrals use the rectangle rule on the N steps: the state at each step's start and the
+input held over it, times dt. Lane safety is judged on the geometric lane (true closest
+path point), whatever lane a controller itself uses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from compare.simulate import Trace
+from plants import Scenario
+
+K_P = 3.5  # barrier gain k_p of B(z) = k_p s(z) / h (Table I / Sec. V)
+METRIC_Q = np.eye(3)  # Q = I3 of Table I
+METRIC_R = np.eye(2)  # R = I2 of Table I
+
+
+def tracking_error(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+    """World-frame error (x - x_d [m], y - y_d [m], wrapped theta - theta_d [rad]), shape (n, 3)."""
+    e = x - x_ref
+    e[:, 2] = np.remainder(e[:, 2] + np.pi, 2 * np.pi) - np.pi
+    return e
+
+
+def actuator_penalty(u_mm: np.ndarray, ubar, r=(1.0, 1.0)) -> np.ndarray:
+    """R_u(u_mm) of eq. 17 in closed form, per row of u_mm (n, 2); inf where |u_i| >= ubar_i.
+
+    R_u = 2 sum_i r_i ubar_i [u_i atanh(u_i / ubar_i) + (ubar_i / 2) ln(1 - u_i^2 / ubar_i^2)].
+    """
+    ubar = np.asarray(ubar, dtype=float)
+    z = u_mm / ubar
+    inside = np.abs(z) < 1
+    zc = np.where(inside, z, 0.0)
+    terms = 2 * np.asarray(r) * ubar * (u_mm * np.arctanh(zc) + 0.5 * ubar * np.log1p(-zc * zc))
+    return np.where(inside, terms, np.inf).sum(axis=1)
+
+
+def barrier_penalty(h: np.ndarray, r_hw: float, k_p: float = K_P) -> np.ndarray:
+    """B = k_p s / h with s = (1 + cos(pi h / r_hw)) / 2 (Sec. IV-C); inf where h <= 0."""
+    hp = np.where(h > 0, h, 1.0)
+    return np.where(h > 0, k_p * 0.5 * (1 + np.cos(np.pi * hp / r_hw)) / hp, np.inf)
+
+
+def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:
+    """Every metric of the result contract for one trace; NaN where a metric has no value."""
+    dt, N, r_hw = scenario.dt, trace.steps, scenario.lane_half_width
+    out: dict[str, float] = {"steps": N, "horizon_done": N * dt}
+    d = scenario.lane.offsets(trace.x, trace.t, "geometric")
+    h = r_hw - np.abs(d)
+    outside = h[:N] < 0
+    first = np.flatnonzero(h < 0)
+    out.update(
+        violated=bool((h < 0).any()),
+        time_outside=float(outside.sum() * dt),
+        max_excursion=float(max(-h.min(), 0.0)),
+        min_margin=float(h.min()),
+        first_violation=float(trace.t[first[0]]) if len(first) else math.nan,
+    )
+    e = tracking_error(trace.x, trace.x_ref)
+    pos = np.hypot(e[:, 0], e[:, 1])
+    out.update(rms_pos=float(np.sqrt(np.mean(pos ** 2))), rms_heading=float(np.sqrt(np.mean(e[:, 2] ** 2))),
+               final_pos=float(pos[-1]))
+
+    u_ss = scenario.reference.feedforwards(trace.t[:N])
+    u_mm = trace.u - u_ss
+    eN = e[:N]
+    quad_e = np.einsum("ni,ij,nj->n", eN, METRIC_Q, eN)
+    quad_u = np.einsum("ni,ij,nj->n", u_mm, METRIC_R, u_mm)
+    out["J_quad"] = float((quad_e + quad_u).sum() * dt)
+    paper = quad_e + actuator_penalty(u_mm, scenario.mismatch_bound(), np.diag(METRIC_R)) + barrier_penalty(h[:N], r_hw)
+    out["J_paper"] = float(paper.sum() * dt)  # inf when the lane is left or |u_mm| reaches ubar
+
+    updates = int(trace.updated.sum())
+    t_upd = trace.t[:N][trace.updated]
+    gaps = np.diff(t_upd)
+    ms = trace.update_time * 1e3
+    out.update(
+        updates=updates,
+        reduction_pct=100.0 * (1.0 - updates / N) if N else math.nan,
+        min_interevent=float(gaps.min()) if len(gaps) else math.nan,
+        median_interevent=float(np.median(gaps)) if len(gaps) else math.nan,
+        compute_p50_ms=float(np.percentile(ms, 50)) if len(ms) else math.nan,
+        compute_p95_ms=float(np.percentile(ms, 95)) if len(ms) else math.nan,
+        compute_max_ms=float(ms.max()) if len(ms) else math.nan,
+        due_us=1e6 * trace.due_time / trace.due_calls if trace.due_calls else math.nan,
+        compute_total_s=float(trace.update_time.sum() + trace.due_time),
+    )
+    clipped = (trace.u_cmd != trace.u).any(axis=1)
+    out.update(
+        saturated_frac=float(clipped.mean()) if N else math.nan,
+        max_abs_v=float(np.abs(trace.u[:, 0]).max()) if N else math.nan,
+        max_abs_w=float(np.abs(trace.u[:, 1]).max()) if N else math.nan,
+    )
+    return out

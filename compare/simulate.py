@@ -1,0 +1,138 @@
+"""The closed loop: one controller on one scenario, fixed step, RK4, zero-order hold.
+
+Rules (the same for every controller): the controller is sampled at k = 0 and at every
+step where ``due()`` is true; the held input is clipped to the actuator box, the
+scenario's input disturbance is added, and the plant takes one RK4 step of dt.
+``update()`` (inside ``sample``) and ``due()`` are timed separately with perf_counter.
+A controller that raises ends the run with status ``error``, one that returns a
+non-finite input with ``diverged``; both keep the trace up to that step and the
+traceback. The loop is scalar Python on purpose: a dozen small numpy calls per step
+would cost more than the plant itself.
+"""
+
+from __future__ import annotations
+
+import math
+import traceback
+from dataclasses import dataclass, field
+from time import perf_counter
+
+import numpy as np
+
+from controllers.base import Controller, Problem
+from plants import Scenario
+
+NOISE_STREAM = 7919  # second SeedSequence word of the measurement-noise stream: shared by all controllers
+
+
+@dataclass
+class Trace:
+    """What happened in one run. N is the number of steps completed.
+
+    t (N+1,) [s]; x (N+1, 3) true state; x_ref (N+1, 3) reference; u (N, 2) input after the box
+    (before the disturbance); u_cmd (N, 2) as the controller requested it; updated (N,) bool;
+    update_time (updates,) [s] per update; due_time [s] total spent in due() over due_calls calls.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    x_ref: np.ndarray
+    u: np.ndarray
+    u_cmd: np.ndarray
+    updated: np.ndarray
+    update_time: np.ndarray
+    due_time: float
+    due_calls: int
+    status: str = "ok"
+    message: str = ""
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.u)
+
+
+def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace:
+    """Run ``controller`` on ``scenario``; the seed drives the controller's RNG and the noise."""
+    dt, N = scenario.dt, scenario.steps
+    lim = scenario.limits
+    v_lo, v_hi, w_lo, w_hi = lim.v_min, lim.v_max, lim.w_min, lim.w_max
+    dv, dw = scenario.disturbance
+    noisy = any(s > 0 for s in scenario.noise_std)
+    noise = (np.random.default_rng([seed, NOISE_STREAM]).standard_normal((N + 1, 3))
+             * np.array(scenario.noise_std)).tolist() if noisy else None
+    step = scenario.model.step
+
+    x, y, th = scenario.x0
+    states = [(x, y, th)]
+    upd_k, upd_u, upd_dt = [], [], []
+    due_time, due_calls = 0.0, 0
+    status, message = "ok", ""
+    vc = wc = 0.0
+    held = (0.0, 0.0)
+    k = 0
+    try:
+        controller.reset(Problem.from_scenario(scenario), seed=seed)
+        due, sample, advance = controller.due, controller.sample, controller.advance
+        for k in range(N):
+            t = k * dt
+            if noisy:
+                n = noise[k]
+                meas = (x + n[0], y + n[1], th + n[2])
+            else:
+                meas = (x, y, th)
+            if k:
+                t0 = perf_counter()
+                fire = due(t, meas, held)
+                due_time += perf_counter() - t0
+                due_calls += 1
+            else:
+                fire = True
+            if fire:
+                t0 = perf_counter()
+                u = sample(t, meas)
+                upd_dt.append(perf_counter() - t0)
+                v, w = float(u[0]), float(u[1])
+                if not (math.isfinite(v) and math.isfinite(w)):
+                    status, message = "diverged", f"non-finite input u = ({v}, {w}) at t = {t:.6g} s (step {k})"
+                    break
+                held = (v, w)
+                upd_k.append(k)
+                upd_u.append(held)
+                vc = v_lo if v < v_lo else v_hi if v > v_hi else v
+                wc = w_lo if w < w_lo else w_hi if w > w_hi else w
+            x, y, th = step(x, y, th, vc + dv, wc + dw, dt)
+            states.append((x, y, th))
+            advance(t, meas, (vc, wc), dt)
+        else:
+            k = N
+    except Exception:
+        status, message = "error", traceback.format_exc()
+    return _trace(scenario, states, k, upd_k, upd_u, upd_dt, due_time, due_calls, status, message,
+                  controller)
+
+
+def _trace(scenario, states, k, upd_k, upd_u, upd_dt, due_time, due_calls, status, message, controller):
+    """Assemble the arrays of a run that completed k steps (held inputs forward-filled)."""
+    X = np.array(states[:k + 1], dtype=float)
+    bad = ~np.isfinite(X).all(axis=1)
+    if bad.any() and status == "ok":
+        k = int(np.argmax(bad)) - 1
+        status, message = "diverged", f"non-finite plant state at t = {(k + 1) * scenario.dt:.6g} s (step {k + 1})"
+        X = X[:k + 1]
+    upd_k = [i for i in upd_k if i < k]
+    updated = np.zeros(k, dtype=bool)
+    updated[upd_k] = True
+    u_cmd = np.array(upd_u[:len(upd_k)], dtype=float).reshape(-1, 2)[np.cumsum(updated) - 1] if k else np.zeros((0, 2))
+    lim = scenario.limits
+    u = np.clip(u_cmd, lim.lower, lim.upper)
+    t = np.arange(k + 1) * scenario.dt
+    try:
+        diagnostics = {key: float(v) for key, v in controller.diagnostics().items()}
+    except Exception:
+        diagnostics = {}
+        if status == "ok":
+            status, message = "error", "diagnostics() failed:\n" + traceback.format_exc()
+    return Trace(t=t, x=X, x_ref=scenario.reference.states(t), u=u, u_cmd=u_cmd, updated=updated,
+                 update_time=np.array(upd_dt), due_time=due_time, due_calls=due_calls,
+                 status=status, message=message, diagnostics=diagnostics)

@@ -1,0 +1,130 @@
+"""The result store: one JSON and one NPZ per run, written atomically, plus summary.csv.
+
+Layout (the result contract, documented in the README):
+  DIR/runs/<run_id>.json    resolved config, metrics, status, traceback, diagnostics, provenance
+  DIR/traces/<run_id>.npz   t, x, x_ref, u, u_cmd, updated
+  DIR/summary.csv           one row per run, rebuilt from runs/*.json
+Every file is written to a temporary name in its folder and renamed, so a killed run
+leaves either the old file, the new one, or a stray ``*.tmp`` that readers ignore.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import io
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import warnings
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+SUMMARY_COLUMNS = (
+    "run_id", "suite", "scenario", "controller", "seed", "status", "violated", "time_outside",
+    "max_excursion", "min_margin", "first_violation", "rms_pos", "rms_heading", "final_pos", "J_quad",
+    "J_paper", "updates", "reduction_pct", "min_interevent", "median_interevent", "compute_p50_ms",
+    "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s", "saturated_frac", "max_abs_v",
+    "max_abs_w",
+)
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _json_safe(value):
+    """NaN and Inf become the strings "nan", "inf", "-inf" (JSON has no literal for them)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    return value
+
+
+def write_run(out: Path, record: dict, trace=None) -> None:
+    """Store one run: its trace first, then the record that marks it finished."""
+    run_id = record["run_id"]
+    if trace is not None:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, t=trace.t, x=trace.x, x_ref=trace.x_ref, u=trace.u, u_cmd=trace.u_cmd,
+                            updated=trace.updated)
+        atomic_write(out / "traces" / f"{run_id}.npz", buf.getvalue())
+    text = json.dumps(_json_safe(record), indent=1, sort_keys=True, allow_nan=False)
+    atomic_write(out / "runs" / f"{run_id}.json", text.encode())
+
+
+def read_runs(out: Path) -> list[dict]:
+    """Every readable run record in DIR/runs; unreadable ones are skipped with a warning."""
+    records = []
+    for path in sorted((Path(out) / "runs").glob("*.json")):
+        try:
+            records.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as exc:
+            warnings.warn(f"{path}: unreadable run record skipped ({exc})", stacklevel=2)
+    return records
+
+
+def finished_ids(out: Path) -> set[str]:
+    """Run ids already done in DIR: readable records whose status is not ``error`` (errors rerun)."""
+    return {r["run_id"] for r in read_runs(out) if r.get("status") != "error" and "run_id" in r}
+
+
+def summary_row(record: dict) -> dict:
+    m = record.get("metrics", {})
+    row = {"run_id": record["run_id"], "suite": record["suite"], "scenario": record["scenario_id"],
+           "controller": record["controller_id"], "seed": record["seed"], "status": record["status"]}
+    for col in SUMMARY_COLUMNS[6:]:
+        row[col] = m.get(col, "")
+    return row
+
+
+def write_summary(out: Path, records: list[dict]) -> Path:
+    """DIR/summary.csv from the given records (one row each, in the given order)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for record in records:
+        writer.writerow(summary_row(record))
+    path = Path(out) / "summary.csv"
+    atomic_write(path, buf.getvalue().encode())
+    return path
+
+
+def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:
+    with np.load(Path(out) / "traces" / f"{run_id}.npz") as data:
+        return {k: data[k] for k in data.files}
+
+
+@functools.cache
+def provenance() -> dict:
+    """Versions, git commit and platform of this process, for every run record."""
+    versions = {}
+    for dist in ("lanebench", "numpy", "scipy", "casadi", "osqp", "control", "qpsolvers"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                                text=True, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {"versions": versions, "python": sys.version.split()[0], "git_commit": commit,
+            "platform": platform.platform(), "machine": platform.machine()}

@@ -1,0 +1,83 @@
+"""Comparison tables: one row per (scenario, controller), medians over seeds.
+
+Markdown and LaTeX are formatted here (a few lines, no extra dependency); CSV via pandas.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from plants.errors import LanebenchError
+
+DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
+                   "updates", "reduction_pct", "compute_p50_ms", "compute_total_s")
+FORMATS = ("md", "csv", "latex")
+LABELS = {"violated": "violation rate", "time_outside": "time out [s]", "max_excursion": "max exc. [m]",
+          "min_margin": "min margin [m]", "rms_pos": "RMS pos [m]", "final_pos": "final pos [m]",
+          "rms_heading": "RMS heading [rad]", "J_quad": "J_quad", "J_paper": "J_paper", "updates": "updates",
+          "reduction_pct": "reduction [%]", "compute_p50_ms": "p50 update [ms]",
+          "compute_p95_ms": "p95 update [ms]", "compute_total_s": "compute [s]",
+          "saturated_frac": "saturated", "min_interevent": "min gap [s]"}
+
+
+def load_summary(out: Path) -> pd.DataFrame:
+    path = Path(out) / "summary.csv"
+    if not path.is_file():
+        raise LanebenchError(f"{path}: no summary.csv (is {out} a lanebench results folder?)")
+    return pd.read_csv(path)
+
+
+def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
+    """Median of each metric over the ok and diverged runs of each (scenario, controller), in first-seen order.
+
+    ``violated`` becomes the fraction of runs that left the lane; ``runs`` counts all runs and
+    ``failed`` those whose status is not ok.
+    """
+    unknown = [m for m in metrics if m not in summary.columns]
+    if unknown:
+        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(summary.columns[6:])}")
+    rows = []
+    for (scenario, controller), group in summary.groupby(["scenario", "controller"], sort=False):
+        done = group[group["status"] != "error"]
+        row = {"scenario": scenario, "controller": controller, "runs": len(group),
+               "failed": int((group["status"] != "ok").sum())}
+        for m in metrics:
+            col = pd.to_numeric(done[m].replace({True: 1.0, False: 0.0}), errors="coerce")
+            row[m] = col.mean() if m == "violated" else col.median()
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _cell(value) -> str:
+    if isinstance(value, str):
+        return value
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    if isinstance(value, (int,)) or (isinstance(value, float) and value.is_integer() and abs(value) < 1e9):
+        return f"{int(value)}"
+    return f"{value:.4g}"
+
+
+def render(table: pd.DataFrame, fmt: str = "md") -> str:
+    """The table as Markdown, CSV or LaTeX (booktabs) text."""
+    if fmt == "csv":
+        return table.to_csv(index=False)
+    header = [LABELS.get(c, c) for c in table.columns]
+    body = [[_cell(v) for v in row] for row in table.itertuples(index=False)]
+    if fmt == "md":
+        lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+        lines += ["| " + " | ".join(r) + " |" for r in body]
+        return "\n".join(lines) + "\n"
+    if fmt == "latex":
+        esc = lambda s: s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
+        lines = [r"\begin{tabular}{ll" + "r" * (len(header) - 2) + "}", r"\toprule",
+                 " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
+        lines += [" & ".join(esc(c) for c in r) + r" \\" for r in body]
+        lines += [r"\bottomrule", r"\end{tabular}"]
+        return "\n".join(lines) + "\n"
+    raise LanebenchError(f"unknown table format {fmt!r}; known: {', '.join(FORMATS)}")

@@ -1,0 +1,101 @@
+"""The Controller interface every controller, built-in or plugin, implements."""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from controllers.config import build_config, config_dict
+from controllers.triggers import Trigger, make_trigger
+from plants import Lane, Limits, Reference, Unicycle
+from plants.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What a controller may know: the model, reference, lane, step and limits; never the simulator.
+
+    dt: simulation step [s]; horizon: run length [s]; mismatch_bound: ubar of eq. 14.
+    """
+
+    model: Unicycle
+    reference: Reference
+    lane: Lane
+    dt: float
+    horizon: float
+    limits: Limits
+    mismatch_bound: tuple[float, float]
+
+    @classmethod
+    def from_scenario(cls, scenario) -> "Problem":
+        return cls(scenario.model, scenario.reference, scenario.lane, scenario.dt, scenario.horizon,
+                   scenario.limits, tuple(float(u) for u in scenario.mismatch_bound()))
+
+
+@dataclass(frozen=True)
+class NoConfig:
+    """Config of a controller without parameters."""
+
+
+class Controller(abc.ABC):
+    """One instance per run. The engine calls, in order:
+
+    ``reset(problem, seed=...)`` once; then ``sample(t, x)`` at k = 0 and at every
+    step where ``due(t, x, u_held)`` is true, and ``advance(t, x, u_applied, dt)``
+    after every step. ``x`` is the measured state (x [m], y [m], theta [rad]) as a
+    tuple of floats: cheaper than an array on the per-step path, and ``np.asarray``
+    turns it into one where a controller wants that.
+
+    Subclasses set ``name`` (registry key, snake_case) and ``Config`` (a frozen
+    dataclass; required fields have no default) and implement ``update``.
+    ``default_trigger`` is the trigger spec used when none is configured.
+    """
+
+    name: ClassVar[str]
+    Config: ClassVar[type] = NoConfig
+    default_trigger: ClassVar[dict] = {"kind": "every_step"}
+
+    def __init__(self, config=None, *, trigger: dict | Trigger | None = None, **params):
+        if config is not None and params:
+            raise ConfigError(next(iter(params)), params[next(iter(params))], "give either config or keys, not both")
+        if config is None:
+            config = build_config(self.Config, params, where=self.name)
+        elif not isinstance(config, self.Config):
+            raise ConfigError("config", config, f"must be a {self.Config.__name__}")
+        self.config = config
+        self.trigger = make_trigger(trigger if trigger is not None else dict(self.default_trigger))
+
+    def resolved(self) -> dict:
+        """Everything that defines this controller: name, config and trigger, as plain data."""
+        return {"kind": self.name, **config_dict(self.config), "trigger": self.trigger.spec()}
+
+    def reset(self, problem: Problem, *, seed: int) -> None:
+        """Prepare a run: store the problem, build solvers, seed the RNG. Call super().reset()."""
+        self.problem = problem
+        self.rng = np.random.default_rng(seed)
+        self.trigger.reset(problem)
+
+    @abc.abstractmethod
+    def update(self, t: float, x) -> np.ndarray:
+        """One control update: the commanded input (v [m/s], w [rad/s]) at time t [s]."""
+
+    def sample(self, t: float, x):
+        """Run ``update`` and tell the trigger; what the engine calls at each sample."""
+        u = self.update(t, x)
+        self.trigger.sampled(t, x)
+        return u
+
+    def due(self, t: float, x, u_held) -> bool:
+        """Whether a control update is due at time t [s]; the configured trigger decides."""
+        return self.trigger.due(t, x, u_held)
+
+    def advance(self, t: float, x, u_applied, dt: float) -> None:
+        """Called after each step [t, t + dt] with the input the plant received (learning, integrals)."""
+
+    def diagnostics(self) -> dict[str, float]:
+        """Per-run extras (fallbacks, solver statuses, final weights...), numbers only."""
+        return {}
+

@@ -1,0 +1,111 @@
+"""Linearised LQR tracker on the reference-frame error model (python-control's ``lqr``).
+
+Error in the reference frame: e = (R(theta_d)' (p - p_d), wrap(theta - theta_d)), with
+  e_x' = w_d e_y + v cos e_th - v_d,  e_y' = -w_d e_x + v sin e_th,  e_th' = w - w_d.
+At e = 0, u = u_ss: A = [[0, w_d, 0], [-w_d, 0, v_d], [0, 0, 0]], B = [[1, 0], [0, 0], [0, 1]],
+and u = u_ss - K e. Gains are computed once per run at ``knots`` points of one reference
+period and interpolated linearly in the reference phase ("scheduled"), or computed once
+at the period's mean (v_d, w_d) ("frozen"): never a Riccati solve in the loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import control
+import numpy as np
+
+from controllers.base import Controller, Problem
+from controllers.registry import register
+from plants.errors import ConfigError
+
+_I3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_I2 = ((1.0, 0.0), (0.0, 1.0))
+
+
+def error_model(v_d: float, w_d: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the error dynamics linearised at e = 0, u = (v_d, w_d)."""
+    A = np.array([[0.0, w_d, 0.0], [-w_d, 0.0, v_d], [0.0, 0.0, 0.0]])
+    B = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    return A, B
+
+
+def reference_frame_error(x, ref) -> tuple[float, float, float]:
+    """e = (along-track [m], cross-track [m], heading [rad] wrapped to (-pi, pi]) of state x
+    against the reference state ref = (x_d, y_d, theta_d)."""
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    dx, dy = x[0] - ref[0], x[1] - ref[1]
+    return c * dx + s * dy, -s * dx + c * dy, math.remainder(x[2] - ref[2], 2.0 * math.pi)
+
+
+def check_weights(Q: np.ndarray, R: np.ndarray, n: int = 3, m: int = 2) -> None:
+    """Raise ConfigError unless Q (n x n) is symmetric positive semidefinite and R (m x m) positive definite."""
+    for name, M, size in (("Q", Q, n), ("R", R, m)):
+        if M.shape != (size, size):
+            raise ConfigError(name, M.tolist(), f"must be {size}x{size}")
+        if not np.allclose(M, M.T):
+            raise ConfigError(name, M.tolist(), "must be symmetric")
+    if np.linalg.eigvalsh(Q).min() < -1e-12:
+        raise ConfigError("Q", Q.tolist(), "must be positive semidefinite")
+    if np.linalg.eigvalsh(R).min() <= 0:
+        raise ConfigError("R", R.tolist(), "must be positive definite")
+
+
+@register("lqr")
+class LQR(Controller):
+    """u = u_ss(t) - K(t) e with K from ``control.lqr`` on the linearised error model."""
+
+    @dataclass(frozen=True)
+    class Config:
+        """Q: state weight (3x3, PSD); R: input weight (2x2, PD); schedule: scheduled or frozen gains;
+        knots: gain-schedule points per reference period."""
+
+        Q: tuple[tuple[float, ...], ...] = _I3
+        R: tuple[tuple[float, ...], ...] = _I2
+        schedule: Literal["scheduled", "frozen"] = "scheduled"
+        knots: int = 128
+
+        def __post_init__(self):
+            try:
+                Q, R = np.array(self.Q, dtype=float), np.array(self.R, dtype=float)
+            except ValueError:
+                raise ConfigError("Q", self.Q, "Q and R must be square matrices (lists of rows)") from None
+            check_weights(Q, R)
+            if self.knots < 2:
+                raise ConfigError("knots", self.knots, "must be at least 2")
+
+    def reset(self, problem: Problem, *, seed: int) -> None:
+        super().reset(problem, seed=seed)
+        ref = problem.reference
+        Q, R = np.array(self.config.Q), np.array(self.config.R)
+        phase = np.linspace(0.0, ref.period, self.config.knots + 1)
+        uss = ref.feedforwards(phase)
+        if self.config.schedule == "frozen":
+            uss[:] = uss[:-1].mean(axis=0)
+        gains = []
+        for v_d, w_d in uss:
+            A, B = error_model(v_d, w_d)
+            if np.linalg.matrix_rank(control.ctrb(A, B)) < 3:
+                raise ConfigError("reference", ref.params(),
+                                  f"linearised error model not stabilisable at v_d = {v_d:.4g}, w_d = {w_d:.4g}")
+            K, _, _ = control.lqr(A, B, Q, R)
+            gains.append(tuple(np.asarray(K).ravel().tolist()))
+        self._gains = gains
+        self._period = ref.period
+        self._knots = self.config.knots
+
+    def gain(self, t: float) -> tuple[float, ...]:
+        """K(t) flattened row-major (2x3), interpolated linearly in the reference phase."""
+        pos = (t % self._period) / self._period * self._knots
+        i = min(int(pos), self._knots - 1)
+        a, b, f = self._gains[i], self._gains[i + 1], pos - i
+        return tuple(ai + f * (bi - ai) for ai, bi in zip(a, b))
+
+    def update(self, t, x):
+        ref = self.problem.reference
+        v_d, w_d = ref.feedforward(t)
+        e1, e2, e3 = reference_frame_error(x, ref.state(t))
+        k = self.gain(t)
+        return np.array([v_d - (k[0] * e1 + k[1] * e2 + k[2] * e3), w_d - (k[3] * e1 + k[4] * e2 + k[5] * e3)])

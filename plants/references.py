@@ -1,0 +1,305 @@
+"""Reference trajectories zeta_d(t) with analytic feedforward (eq. 5) and path geometry.
+
+A reference is a planar curve c(t) = (x_d(t), y_d(t)) traversed in time; its path
+parameter s is the time t itself, so ``position(s)`` is ``c(s)``. Derivatives are
+analytic. The heading theta_d = atan2(y_d', x_d') is unwrapped: continuous in t, on
+the branch that starts in (-pi, pi] at t = 0.
+
+Scalar methods (``state``, ``feedforward``, ``position``, ``tangent``) take and
+return Python floats (cheap enough for every 1 kHz step); ``states`` and
+``feedforwards`` are their vectorised twins for metrics and plots.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass, fields
+from types import SimpleNamespace
+from typing import ClassVar
+
+import numpy as np
+
+from plants.errors import ConfigError, UnknownNameError, did_you_mean
+
+_SCALAR = SimpleNamespace(cos=math.cos, sin=math.sin)
+_ARRAY = SimpleNamespace(cos=np.cos, sin=np.sin)
+_TABLE_POINTS = 4096  # samples per period of the heading-branch table
+_GRID_POINTS = 512  # samples per period of the closest-point search grid (Newton refines within a cell)
+
+
+@dataclass(frozen=True)
+class Reference(abc.ABC):
+    """A feasible unicycle reference (Assumption 1) with its path geometry.
+
+    Subclasses are frozen dataclasses of their parameters and implement
+    ``_curve(t, m) -> (x, y, x', y', x'', y'')`` once, with ``m`` the math
+    namespace (scalar or numpy), and declare ``period`` [s]: the heading satisfies
+    theta_d(t + period) = theta_d(t) + 2 pi turns.
+    """
+
+    kind: ClassVar[str]
+    closed: ClassVar[bool] = True  # closed path: closest point searched over one period
+
+    @property
+    @abc.abstractmethod
+    def period(self) -> float:
+        """Period [s] of the curve (closed) or of its heading (open)."""
+
+    @abc.abstractmethod
+    def _curve(self, t, m):
+        """(x, y, dx, dy, ddx, ddy) at time(s) t [m, m/s, m/s^2]."""
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"reference.{f.name}", value, "must be a finite number")
+        self._validate()
+        tau = np.linspace(0.0, self.period, _TABLE_POINTS + 1)
+        x, y, dx, dy, _, _ = self._curve(tau, _ARRAY)
+        speed = np.hypot(dx, dy)
+        if speed.min() <= 1e-9:
+            raise ConfigError(f"reference ({self.kind})", self.params(), "the reference stops: v_d = 0 somewhere")
+        heading = np.unwrap(np.arctan2(dy, dx))
+        object.__setattr__(self, "_heading_table", heading.tolist())
+        object.__setattr__(self, "_turns", round((heading[-1] - heading[0]) / (2 * math.pi)))
+        grid_t = np.linspace(0.0, self.period, _GRID_POINTS + 1)[:-1]
+        gx, gy, *_ = self._curve(grid_t, _ARRAY)
+        object.__setattr__(self, "_grid_xy", np.column_stack([gx, gy]))
+        object.__setattr__(self, "_grid_t", grid_t)
+
+    def _validate(self) -> None:
+        """Parameter checks beyond finiteness; raise ConfigError."""
+
+    def params(self) -> dict:
+        """The parameters that rebuild this reference with ``make_reference``."""
+        return {"kind": self.kind, **{f.name: getattr(self, f.name) for f in fields(self)}}
+
+    # --- heading branch --------------------------------------------------------------
+    def _branch(self, t: float, raw: float) -> float:
+        """theta_d on the continuous branch: raw atan2 shifted by the 2 pi multiple that the
+        dense unwrapped table (one period, linear interpolation) says it must have."""
+        T = self.period
+        n, phase = divmod(t, T)
+        pos = phase / T * _TABLE_POINTS
+        i = min(int(pos), _TABLE_POINTS - 1)
+        tab = self._heading_table
+        guide = tab[i] + (pos - i) * (tab[i + 1] - tab[i]) + 2.0 * math.pi * self._turns * n
+        return raw + 2.0 * math.pi * round((guide - raw) / (2.0 * math.pi))
+
+    # --- scalar evaluation ---------------------------------------------------------------
+    def state(self, t: float) -> tuple[float, float, float]:
+        """zeta_d(t) = (x_d [m], y_d [m], theta_d [rad])."""
+        x, y, dx, dy, _, _ = self._curve(t, _SCALAR)
+        return x, y, self._branch(t, math.atan2(dy, dx))
+
+    def feedforward(self, t: float) -> tuple[float, float]:
+        """u_ss(t) = (v_d [m/s], w_d [rad/s]) of eq. 5: speed and signed curvature rate."""
+        _, _, dx, dy, ddx, ddy = self._curve(t, _SCALAR)
+        sq = dx * dx + dy * dy
+        return math.sqrt(sq), (dx * ddy - dy * ddx) / sq
+
+    def position(self, s: float) -> tuple[float, float]:
+        """Path point c(s) [m]."""
+        x, y, _, _, _, _ = self._curve(s, _SCALAR)
+        return x, y
+
+    def tangent(self, s: float) -> tuple[float, float]:
+        """Unit tangent of the path at s."""
+        _, _, dx, dy, _, _ = self._curve(s, _SCALAR)
+        n = math.hypot(dx, dy)
+        return dx / n, dy / n
+
+    # --- vectorised evaluation -----------------------------------------------------------
+    def states(self, t) -> np.ndarray:
+        """zeta_d at an array of times, shape (len(t), 3), heading on the continuous branch."""
+        t = np.asarray(t, dtype=float)
+        x, y, dx, dy, _, _ = self._curve(t, _ARRAY)
+        raw = np.arctan2(dy, dx)
+        n, phase = np.divmod(t, self.period)
+        guide = np.interp(phase, np.linspace(0.0, self.period, _TABLE_POINTS + 1), self._heading_table)
+        guide = guide + 2.0 * np.pi * self._turns * n
+        return np.column_stack([x, y, raw + 2.0 * np.pi * np.round((guide - raw) / (2.0 * np.pi))])
+
+    def feedforwards(self, t) -> np.ndarray:
+        """u_ss at an array of times, shape (len(t), 2)."""
+        _, _, dx, dy, ddx, ddy = self._curve(np.asarray(t, dtype=float), _ARRAY)
+        sq = dx * dx + dy * dy
+        return np.column_stack([np.sqrt(sq), (dx * ddy - dy * ddx) / sq])
+
+    def path_frames(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """Path points c(s) (n, 2) [m] and unit tangents (n, 2) at an array of parameters s."""
+        x, y, dx, dy, _, _ = self._curve(np.asarray(s, dtype=float), _ARRAY)
+        norm = np.hypot(dx, dy)
+        return np.column_stack([x, y]), np.column_stack([dx / norm, dy / norm])
+
+    def peak_feedforward(self) -> tuple[float, float]:
+        """(max |v_d|, max |w_d|) over one period, from a dense grid [m/s, rad/s]."""
+        u = self.feedforwards(np.linspace(0.0, self.period, 20 * _TABLE_POINTS))
+        return float(np.abs(u[:, 0]).max()), float(np.abs(u[:, 1]).max())
+
+    def min_radius(self) -> float:
+        """Minimum radius of curvature of the path [m], from a dense grid (inf for a line)."""
+        _, _, dx, dy, ddx, ddy = self._curve(np.linspace(0.0, self.period, 20 * _TABLE_POINTS), _ARRAY)
+        kappa = np.abs(dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
+        return float(1.0 / kappa.max()) if kappa.max() > 0 else math.inf
+
+    # --- closest point ---------------------------------------------------------------------
+    def _search_window(self, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(center, offsets) of the closest-point grid search for points with x = px."""
+        return np.zeros_like(px), self._grid_t
+
+    def closest(self, p) -> np.ndarray:
+        """Path parameter s* of the closest path point to each point p [m].
+
+        p has shape (2,) or (n, 2); returns a float or shape (n,). A dense grid over
+        one period (or the open path's window) picks the nearest sample; Newton on
+        t'(s) (c(s) - p) = 0, kept inside the neighbouring grid cells, refines it.
+        """
+        P = np.atleast_2d(np.asarray(p, dtype=float))
+        out = np.empty(len(P))
+        for lo in range(0, len(P), 1024):
+            out[lo:lo + 1024] = self._closest_block(P[lo:lo + 1024])
+        return out if np.ndim(p) == 2 else float(out[0])
+
+    def _closest_block(self, P: np.ndarray) -> np.ndarray:
+        center, offsets = self._search_window(P[:, 0])
+        if self.closed:
+            grid = self._grid_xy[None, :, :]
+        else:
+            s_grid = center[:, None] + offsets[None, :]
+            x, y, *_ = self._curve(s_grid, _ARRAY)
+            grid = np.stack([x, y], axis=-1)
+        d2 = ((grid - P[:, None, :]) ** 2).sum(axis=-1)
+        s = center + offsets[d2.argmin(axis=1)]
+        step = offsets[1] - offsets[0]
+        lo, hi = s - step, s + step
+        for _ in range(8):
+            x, y, dx, dy, ddx, ddy = self._curve(s, _ARRAY)
+            rx, ry = x - P[:, 0], y - P[:, 1]
+            grad = dx * rx + dy * ry
+            hess = dx * dx + dy * dy + ddx * rx + ddy * ry
+            newton = np.where(hess > 0, s - grad / np.where(hess > 0, hess, 1.0), s)
+            s = np.clip(newton, lo, hi)
+        return s
+
+
+@dataclass(frozen=True)
+class Ellipse(Reference):
+    """x_d = r1 cos(omega t), y_d = r2 sin(omega t): the paper's reference (Sec. V)."""
+
+    kind: ClassVar[str] = "ellipse"
+    r1: float = 1.3
+    r2: float = 1.0
+    omega: float = 0.8
+
+    def _validate(self):
+        for name in ("r1", "r2", "omega"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
+
+    @property
+    def period(self) -> float:
+        return 2.0 * math.pi / self.omega
+
+    def _curve(self, t, m):
+        w = self.omega
+        c, s = m.cos(w * t), m.sin(w * t)
+        return (self.r1 * c, self.r2 * s, -self.r1 * w * s, self.r2 * w * c,
+                -self.r1 * w * w * c, -self.r2 * w * w * s)
+
+
+@dataclass(frozen=True)
+class Circle(Reference):
+    """x_d = radius cos(omega t), y_d = radius sin(omega t)."""
+
+    kind: ClassVar[str] = "circle"
+    radius: float = 1.0
+    omega: float = 0.8
+
+    def _validate(self):
+        if self.radius <= 0:
+            raise ConfigError("reference.radius", self.radius, "must be positive")
+        if self.omega == 0:
+            raise ConfigError("reference.omega", self.omega, "must be non-zero")
+
+    @property
+    def period(self) -> float:
+        return 2.0 * math.pi / abs(self.omega)
+
+    def _curve(self, t, m):
+        r, w = self.radius, self.omega
+        c, s = m.cos(w * t), m.sin(w * t)
+        return r * c, r * s, -r * w * s, r * w * c, -r * w * w * c, -r * w * w * s
+
+
+@dataclass(frozen=True)
+class FigureEight(Reference):
+    """x_d = a sin(omega t), y_d = (a/2) sin(2 omega t) (a lemniscate of Gerono)."""
+
+    kind: ClassVar[str] = "figure_eight"
+    a: float = 1.5
+    omega: float = 0.5
+
+    def _validate(self):
+        for name in ("a", "omega"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
+
+    @property
+    def period(self) -> float:
+        return 2.0 * math.pi / self.omega
+
+    def _curve(self, t, m):
+        a, w = self.a, self.omega
+        s1, c1 = m.sin(w * t), m.cos(w * t)
+        s2, c2 = m.sin(2 * w * t), m.cos(2 * w * t)
+        return (a * s1, 0.5 * a * s2, a * w * c1, a * w * c2,
+                -a * w * w * s1, -2.0 * a * w * w * s2)
+
+
+@dataclass(frozen=True)
+class Sine(Reference):
+    """x_d = speed t, y_d = amplitude sin(2 pi x_d / wavelength): an open, winding road."""
+
+    kind: ClassVar[str] = "sine"
+    closed: ClassVar[bool] = False
+    speed: float = 0.5
+    amplitude: float = 0.3
+    wavelength: float = 4.0
+
+    def _validate(self):
+        for name in ("speed", "wavelength"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
+
+    @property
+    def period(self) -> float:
+        return self.wavelength / self.speed
+
+    def _curve(self, t, m):
+        k = 2.0 * math.pi / self.wavelength
+        A, V = self.amplitude, self.speed
+        s, c = m.sin(k * V * t), m.cos(k * V * t)
+        return V * t, A * s, V, A * k * V * c, 0.0 * t, -A * (k * V) ** 2 * s
+
+    def _search_window(self, px):
+        # The path is a graph over x: the closest point lies within one wavelength of x = px.
+        return px / self.speed, np.linspace(-self.period, self.period, 2 * _GRID_POINTS + 1)
+
+
+REFERENCES: dict[str, type[Reference]] = {cls.kind: cls for cls in (Ellipse, Circle, FigureEight, Sine)}
+
+
+def make_reference(kind: str, **params) -> Reference:
+    """Build a reference by kind, rejecting unknown kinds and parameters by name."""
+    if kind not in REFERENCES:
+        raise UnknownNameError("reference kind", kind, list(REFERENCES))
+    cls = REFERENCES[kind]
+    known = [f.name for f in fields(cls)]
+    for key in params:
+        if key not in known:
+            raise ConfigError(f"reference.{key}", params[key],
+                              f"unknown parameter of {kind}{did_you_mean(key, known)}; known: {', '.join(known)}")
+    return cls(**params)

@@ -1,0 +1,87 @@
+"""A scenario: everything the closed loop shares across controllers."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plants.errors import ConfigError
+from plants.lane import Lane
+from plants.references import Reference
+from plants.unicycle import Limits, Unicycle
+
+
+def _finite_vector(name: str, value, n: int) -> tuple[float, ...]:
+    try:
+        vec = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(name, value, f"must be a list of {n} numbers") from None
+    if len(vec) != n or any(isinstance(v, bool) for v in value):
+        raise ConfigError(name, value, f"must be a list of {n} numbers")
+    if not all(math.isfinite(v) for v in vec):
+        raise ConfigError(name, value, "must be finite (no NaN or Inf)")
+    return vec
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop setting, validated on construction.
+
+    reference: the trajectory zeta_d(t) and the lane's centreline.
+    lane_half_width: r_hw [m].
+    x0: initial state (x [m], y [m], theta [rad]).
+    horizon: simulated time [s], a whole number of steps dt [s].
+    limits: the actuator box (eq. 13) applied to every input before it reaches the plant.
+    noise_std: std of zero-mean Gaussian measurement noise on (x, y, theta) [m, m, rad],
+        drawn afresh at every step; the controller sees the noisy state, the metrics the true one.
+    disturbance: constant additive input disturbance (dv [m/s], dw [rad/s]) acting after the box.
+    allow_outside_start: accept an x0 outside the geometric lane.
+    """
+
+    reference: Reference
+    lane_half_width: float
+    x0: tuple[float, float, float]
+    limits: Limits
+    horizon: float = 20.0
+    dt: float = 1e-3
+    noise_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    disturbance: tuple[float, float] = (0.0, 0.0)
+    allow_outside_start: bool = False
+    model: Unicycle = field(default_factory=Unicycle, compare=False, repr=False)
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        set_("x0", _finite_vector("x0", self.x0, 3))
+        set_("noise_std", _finite_vector("noise_std", self.noise_std, 3))
+        set_("disturbance", _finite_vector("disturbance", self.disturbance, 2))
+        if min(self.noise_std) < 0:
+            raise ConfigError("noise_std", list(self.noise_std), "must be non-negative")
+        for name in ("dt", "horizon"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(name, value, "must be a positive finite number [s]")
+        steps = self.horizon / self.dt
+        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+            raise ConfigError("horizon", self.horizon, f"must be a whole multiple of dt = {self.dt}")
+        if not isinstance(self.allow_outside_start, bool):
+            raise ConfigError("allow_outside_start", self.allow_outside_start, "must be true or false")
+        set_("lane", Lane(self.reference, self.lane_half_width))
+        if not self.allow_outside_start:
+            d = self.lane.offset(self.x0[:2], 0.0, "geometric")
+            if abs(d) > self.lane_half_width:
+                raise ConfigError("x0", list(self.x0),
+                                  f"starts outside the lane (|d| = {abs(d):.4g} m > r_hw = {self.lane_half_width} m); "
+                                  "set allow_outside_start = true to allow it")
+
+    @property
+    def steps(self) -> int:
+        """Number of integration steps N = horizon / dt."""
+        return int(round(self.horizon / self.dt))
+
+    def mismatch_bound(self) -> np.ndarray:
+        """ubar = (vbar, wbar) of eq. 14: the box's smaller half-range less the peak feedforward."""
+        v_ss, w_ss = self.reference.peak_feedforward()
+        lim = self.limits
+        return np.array([min(-lim.v_min, lim.v_max) - v_ss, min(-lim.w_min, lim.w_max) - w_ss])
