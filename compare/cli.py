@@ -34,6 +34,12 @@ def _parser() -> argparse.ArgumentParser:
     table.add_argument("dir", type=Path)
     table.add_argument("--format", choices=("md", "csv", "latex"), default="md")
     table.add_argument("--metrics", nargs="+", metavar="NAME", help="columns (default: the main ones)")
+    plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
+                          "margin and Pareto plots (PNG and PDF)")
+    plot.add_argument("dir", type=Path)
+    plot.add_argument("--run", metavar="ID", help="one run id: its trajectory, states and events figures")
+    plot.add_argument("--dest", type=Path, help="output folder (default: DIR/figures[/ID])")
+    plot.add_argument("--format", nargs="+", choices=("png", "pdf"), default=["png", "pdf"])
     return p
 
 
@@ -105,10 +111,22 @@ def cmd_table(args) -> int:
     return 0
 
 
+def cmd_plot(args) -> int:
+    from compare import plots
+    from compare.tables import load_summary
+    if args.run:
+        paths = plots.plot_run(args.dir, args.run, args.dest, tuple(args.format))
+    else:
+        paths = plots.plot_suite(args.dir, load_summary(args.dir), args.dest, tuple(args.format))
+    for path in paths:
+        print(path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "list": cmd_list, "table": cmd_table}[args.command](args)
+        return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot}[args.command](args)
     except LanebenchError as exc:
         print(f"lanebench: error: {exc}", file=sys.stderr)
         return 2

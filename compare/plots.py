@@ -1,0 +1,240 @@
+"""Figures (matplotlib, Agg): the paper's Figs. 2-4 for one run, margin and Pareto plots for a suite.
+
+One run (reads DIR/runs/<id>.json and DIR/traces/<id>.npz):
+  trajectory  Fig. 2: the path in the plane, the reference centreline and both lane
+              boundaries (the centreline offset by +-r_hw along its normal).
+  states      Fig. 3: x, y, theta and their references over time.
+  events      Fig. 4: cumulative number of control updates and the inter-event intervals.
+A suite (reads DIR/summary.csv and the traces):
+  margin      lateral margin r_hw - |d| (geometric lane) over time per controller: median and
+              the 10-90 % band over the runs, one panel per scenario.
+  pareto      median updates vs median J_quad per (scenario, controller), coloured by violation rate.
+Each figure is written as PNG and PDF; the functions return the paths written.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # before pyplot: files only, never a window
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from compare.store import load_trace  # noqa: E402
+from compare.suite import build_scenario  # noqa: E402
+from plants.errors import LanebenchError  # noqa: E402
+
+FORMATS = ("png", "pdf")
+BOUNDARY_POINTS = 2000  # samples of the centreline and its boundaries
+MARGIN_POINTS = 400  # time samples of the margin curves (traces are decimated to this)
+BAND = (10, 90)  # percentiles of the margin band
+
+
+def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
+    """The record and the trace arrays of one stored run."""
+    out = Path(out)
+    path = out / "runs" / f"{run_id}.json"
+    if not path.is_file():
+        known = sorted(p.stem for p in (out / "runs").glob("*.json"))
+        hint = f"; known: {', '.join(known[:8])}{' ...' if len(known) > 8 else ''}" if known else ""
+        raise LanebenchError(f"--run: no run {run_id!r} in {out}{hint}")
+    record = json.loads(path.read_text())
+    if not (out / "traces" / f"{run_id}.npz").is_file():
+        raise LanebenchError(f"run {run_id} has no trace in {out / 'traces'} (status {record.get('status')})")
+    return record, load_trace(out, run_id)
+
+
+def save(fig, stem: Path, formats=FORMATS) -> list[Path]:
+    """Write ``fig`` as stem.<fmt> for each format, close it, return the paths."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for fmt in formats:
+        path = stem.with_suffix(f".{fmt}")
+        fig.savefig(path, dpi=150, bbox_inches="tight")
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def _title(record: dict) -> str:
+    return f"{record['scenario_id']} / {record['controller_id']} / seed {record['seed']}"
+
+
+def lane_boundaries(reference, half_width: float, s: np.ndarray):
+    """Centreline c(s) and the two boundaries c(s) +- r_hw n(s), each (len(s), 2) [m]."""
+    c, tan = reference.path_frames(s)
+    normal = np.column_stack([-tan[:, 1], tan[:, 0]])
+    return c, c + half_width * normal, c - half_width * normal
+
+
+def trajectory_figure(record: dict, trace: dict):
+    """Fig. 2: the robot's path in the lane."""
+    scenario = build_scenario(record["scenario"])
+    ref = scenario.reference
+    t_end = float(trace["t"][-1]) if len(trace["t"]) > 1 else scenario.horizon
+    span = min(t_end, ref.period) if ref.closed else t_end
+    s = np.linspace(0.0, span if span > 0 else ref.period, BOUNDARY_POINTS)
+    c, left, right = lane_boundaries(ref, scenario.lane_half_width, s)
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    ax.plot(c[:, 0], c[:, 1], "--", color="0.5", lw=1, label="reference (centreline)")
+    ax.plot(left[:, 0], left[:, 1], "k-", lw=1.2, label=f"lane boundary (r_hw = {scenario.lane_half_width:g} m)")
+    ax.plot(right[:, 0], right[:, 1], "k-", lw=1.2)
+    x = trace["x"]
+    ax.plot(x[:, 0], x[:, 1], color="C0", lw=1.4, label="robot")
+    ax.plot(x[0, 0], x[0, 1], "o", color="C3", ms=5, label="start")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(_title(record))
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def states_figure(record: dict, trace: dict):
+    """Fig. 3: the states and their references over time."""
+    t, x, xr = trace["t"], trace["x"], trace["x_ref"]
+    fig, axes = plt.subplots(3, 1, figsize=(6, 6), sharex=True)
+    for i, (ax, label) in enumerate(zip(axes, ("x [m]", "y [m]", "θ [rad]"))):
+        ax.plot(t, x[:, i], color="C0", lw=1.2, label="robot")
+        ax.plot(t, xr[:, i], "--", color="C1", lw=1.2, label="reference")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[0].set_title(_title(record))
+    axes[-1].set_xlabel("t [s]")
+    return fig
+
+
+def events_figure(record: dict, trace: dict):
+    """Fig. 4: (a) cumulative number of control updates, (b) inter-event intervals."""
+    t, updated = trace["t"], trace["updated"].astype(bool)
+    steps = len(updated)
+    t_upd = t[:steps][updated]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    top.step(t[:steps], np.cumsum(updated), where="post", color="C0", lw=1.2,
+             label=f"{int(updated.sum())} updates of {steps} steps")
+    top.set_ylabel("cumulative updates")
+    top.legend(loc="upper left", fontsize=8)
+    top.set_title(_title(record))
+    gaps = np.diff(t_upd)
+    if len(gaps):
+        bottom.plot(t_upd[1:], gaps, ".", color="C0", ms=3)
+        bottom.set_ylim(0.0, 1.1 * gaps.max())
+    bottom.set_ylabel("inter-event interval [s]")
+    bottom.set_xlabel("t [s]")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+    return fig
+
+
+RUN_FIGURES = {"trajectory": trajectory_figure, "states": states_figure, "events": events_figure}
+
+
+def plot_run(out: Path, run_id: str, dest: Path | None = None, formats=FORMATS) -> list[Path]:
+    """Figs. 2-4 of one run into ``dest`` (default DIR/figures/<run_id>/)."""
+    record, trace = load_run(out, run_id)
+    dest = Path(dest) if dest else Path(out) / "figures" / run_id
+    paths = []
+    for name, make in RUN_FIGURES.items():
+        paths += save(make(record, trace), dest / name, formats)
+    return paths
+
+
+def _numeric(col: pd.Series) -> pd.Series:
+    return pd.to_numeric(col.replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}), errors="coerce")
+
+
+def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
+    """(scenario, controller) -> (t (MARGIN_POINTS,), margins (runs, MARGIN_POINTS)) [s, m].
+
+    Traces are read one at a time and decimated, so memory grows with runs x MARGIN_POINTS only.
+    Runs that ended early are padded with NaN after their last sample.
+    """
+    curves: dict[tuple[str, str], tuple[np.ndarray, list]] = {}
+    scenarios: dict[str, object] = {}
+    records_dir = Path(out) / "runs"
+    for row in summary[summary["status"] != "error"].itertuples(index=False):
+        key = (row.scenario, row.controller)
+        if not (Path(out) / "traces" / f"{row.run_id}.npz").is_file():
+            continue
+        record = json.loads((records_dir / f"{row.run_id}.json").read_text())
+        spec = json.dumps(record["scenario"], sort_keys=True)
+        if spec not in scenarios:
+            scenarios[spec] = build_scenario(record["scenario"])
+        scenario = scenarios[spec]
+        if key not in curves:
+            curves[key] = (np.linspace(0.0, scenario.horizon, MARGIN_POINTS), [])
+        grid, rows = curves[key]
+        tr = load_trace(out, row.run_id)
+        k = np.minimum(np.round(grid / scenario.dt).astype(int), len(tr["t"]) - 1)
+        d = scenario.lane.offsets(tr["x"][k], tr["t"][k], "geometric")
+        margin = scenario.lane_half_width - np.abs(d)
+        margin[grid > tr["t"][-1] + 0.5 * scenario.dt] = np.nan
+        rows.append(margin)
+    return {key: (grid, np.array(rows)) for key, (grid, rows) in curves.items()}
+
+
+def margin_figure(out: Path, summary: pd.DataFrame):
+    """Lateral margin over time per controller: median and 10-90 % band, one panel per scenario."""
+    curves = margin_curves(out, summary)
+    scenarios = list(dict.fromkeys(k[0] for k in curves))
+    if not scenarios:
+        raise LanebenchError(f"{out}: no stored traces to plot")
+    controllers_ = list(dict.fromkeys(k[1] for k in curves))
+    fig, axes = plt.subplots(len(scenarios), 1, figsize=(7, 2.8 * len(scenarios)), squeeze=False)
+    for ax, scenario in zip(axes[:, 0], scenarios):
+        for i, controller in enumerate(controllers_):
+            if (scenario, controller) not in curves:
+                continue
+            t, m = curves[scenario, controller]
+            with warnings.catch_warnings():  # all-NaN columns after runs that ended early
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = np.nanmedian(m, axis=0)
+                lo, hi = np.nanpercentile(m, BAND, axis=0)
+            ax.plot(t, med, color=f"C{i}", lw=1.3, label=f"{controller} (n = {len(m)})")
+            ax.fill_between(t, lo, hi, color=f"C{i}", alpha=0.2, lw=0)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_ylabel("lateral margin [m]")
+        ax.set_title(f"{scenario}: median and {BAND[0]}-{BAND[1]} % band", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    axes[-1, 0].set_xlabel("t [s]")
+    return fig
+
+
+def pareto_figure(summary: pd.DataFrame):
+    """Median updates vs median J_quad per (scenario, controller), coloured by violation rate."""
+    rows = []
+    for (scenario, controller), g in summary[summary["status"] != "error"].groupby(["scenario", "controller"],
+                                                                                     sort=False):
+        rows.append((scenario, controller, _numeric(g["updates"]).median(), _numeric(g["J_quad"]).median(),
+                     _numeric(g["violated"]).mean()))
+    if not rows:
+        raise LanebenchError("no finished runs to plot")
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    markers = "osD^v<>ph*"
+    scen = list(dict.fromkeys(r[0] for r in rows))
+    sc = None
+    for scenario, controller, upd, jq, viol in rows:
+        sc = ax.scatter(upd, jq, c=[viol], cmap="RdYlGn_r", vmin=0.0, vmax=1.0, s=60, edgecolors="k",
+                        marker=markers[scen.index(scenario) % len(markers)])
+        ax.annotate(f"{controller}" + (f" ({scenario})" if len(scen) > 1 else ""), (upd, jq), fontsize=7,
+                    xytext=(4, 4), textcoords="offset points")
+    fig.colorbar(sc, ax=ax, label="violation rate")
+    ax.set_xscale("log")
+    ax.set_xlabel("updates (median)")
+    ax.set_ylabel("J_quad (median)")
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def plot_suite(out: Path, summary: pd.DataFrame, dest: Path | None = None, formats=FORMATS) -> list[Path]:
+    """The suite figures (margin, pareto) into ``dest`` (default DIR/figures/)."""
+    dest = Path(dest) if dest else Path(out) / "figures"
+    return save(margin_figure(out, summary), dest / "margin", formats) + save(pareto_figure(summary),
+                                                                              dest / "pareto", formats)

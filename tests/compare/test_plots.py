@@ -1,0 +1,105 @@
+"""Figures: files are written (PNG and PDF) and the axes carry the expected labels."""
+
+import json
+
+import numpy as np
+import pytest
+
+from compare import plots
+from compare.runner import run_suite
+from compare.store import load_trace
+from compare.suite import build_scenario, load_suite
+from compare.tables import load_summary
+
+SUITE = """
+name = "tiny"
+seeds = 2
+[scenario_defaults]
+horizon = 1.0
+dt = 0.002
+limits = { v_max = 6.04, w_max = 6.04 }
+[[scenarios]]
+id = "ellipse"
+reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
+lane_half_width = 0.2
+x0 = [1.1, 0.2, 0.0]
+[[controllers]]
+id = "lqr"
+kind = "lqr"
+[[controllers]]
+id = "lqr_20hz"
+kind = "lqr"
+trigger = { kind = "periodic", rate_hz = 20 }
+"""
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    root = tmp_path_factory.mktemp("plots")
+    (root / "tiny.toml").write_text(SUITE)
+    out = root / "out"
+    records = run_suite(load_suite(str(root / "tiny.toml")), out, jobs=1)
+    return out, records
+
+
+def test_run_figures_written_with_labels(results):
+    out, records = results
+    rid = next(r["run_id"] for r in records if r["controller_id"] == "lqr_20hz")
+    paths = plots.plot_run(out, rid)
+    assert sorted(p.name for p in paths) == sorted(f"{n}.{f}" for n in ("trajectory", "states", "events")
+                                                   for f in ("png", "pdf"))
+    for p in paths:
+        head = p.read_bytes()[:8]
+        assert head.startswith(b"\x89PNG") if p.suffix == ".png" else head.startswith(b"%PDF")
+    record, trace = plots.load_run(out, rid)
+    fig = plots.trajectory_figure(record, trace)
+    ax = fig.axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x [m]", "y [m]")
+    assert sum("lane boundary" in t.get_text() for t in ax.get_legend().get_texts()) == 1
+    fig = plots.states_figure(record, trace)
+    assert [a.get_ylabel() for a in fig.axes] == ["x [m]", "y [m]", "θ [rad]"]
+    assert fig.axes[-1].get_xlabel() == "t [s]"
+    fig = plots.events_figure(record, trace)
+    assert [a.get_ylabel() for a in fig.axes] == ["cumulative updates", "inter-event interval [s]"]
+    # the cumulative-updates curve ends at the number of updates in the trace (20 Hz for 1 s: 20)
+    assert fig.axes[0].lines[0].get_ydata()[-1] == trace["updated"].sum() == 20
+    # the inter-event intervals are the periodic trigger's 0.05 s
+    np.testing.assert_allclose(fig.axes[1].lines[0].get_ydata(), 0.05, atol=1e-9)
+
+
+def test_lane_boundaries_are_at_half_width(results):
+    """Independent check: the geometric lane offset of each boundary point is +-r_hw."""
+    out, records = results
+    scenario = build_scenario(records[0]["scenario"])
+    s = np.linspace(0, scenario.reference.period, 50)
+    _, left, right = plots.lane_boundaries(scenario.reference, 0.2, s)
+    np.testing.assert_allclose(scenario.lane.offsets(left, s), 0.2, atol=1e-9)
+    np.testing.assert_allclose(scenario.lane.offsets(right, s), -0.2, atol=1e-9)
+
+
+def test_suite_figures(results, tmp_path):
+    out, records = results
+    paths = plots.plot_suite(out, load_summary(out), tmp_path)
+    assert sorted(p.name for p in paths) == ["margin.pdf", "margin.png", "pareto.pdf", "pareto.png"]
+    summary = load_summary(out)
+    fig = plots.margin_figure(out, summary)
+    ax = fig.axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("t [s]", "lateral margin [m]")
+    # the median curve of lqr at t = 0 is the initial geometric margin r_hw - |d(x0)|
+    t, m = plots.margin_curves(out, summary)[("ellipse", "lqr")]
+    rec = json.loads((out / "runs" / f"{records[0]['run_id']}.json").read_text())
+    sc = build_scenario(rec["scenario"])
+    x0 = load_trace(out, records[0]["run_id"])["x"][0]
+    assert m.shape == (2, plots.MARGIN_POINTS)
+    assert m[0, 0] == pytest.approx(0.2 - abs(sc.lane.offset(x0, 0.0)), abs=1e-12)
+    fig = plots.pareto_figure(summary)
+    ax = fig.axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("updates (median)", "J_quad (median)")
+    assert fig.axes[1].get_ylabel() == "violation rate"
+
+
+def test_unknown_run_is_an_error(results):
+    out, _ = results
+    from plants.errors import LanebenchError
+    with pytest.raises(LanebenchError, match="no run 'nope'"):
+        plots.plot_run(out, "nope")
