@@ -53,6 +53,20 @@ def check_weights(Q: np.ndarray, R: np.ndarray, n: int = 3, m: int = 2) -> None:
         raise ConfigError("R", R.tolist(), "must be positive definite")
 
 
+def lqr_gain(v_d: float, w_d: float, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """K (2x3) of ``control.lqr`` on the error model at (v_d [m/s], w_d [rad/s]).
+
+    Raises ConfigError when the model is not stabilisable there (its eigenvalues 0, +-i w_d
+    all lie on the imaginary axis, so stabilisable means controllable; it fails at v_d = 0).
+    """
+    A, B = error_model(v_d, w_d)
+    if np.linalg.matrix_rank(control.ctrb(A, B)) < 3:
+        raise ConfigError("reference", {"v_d": v_d, "w_d": w_d},
+                          "linearised error model not stabilisable here (v_d = 0 leaves e_y uncontrollable)")
+    K, _, _ = control.lqr(A, B, Q, R)
+    return np.asarray(K)
+
+
 @register("lqr")
 class LQR(Controller):
     """u = u_ss(t) - K(t) e with K from ``control.lqr`` on the linearised error model."""
@@ -84,15 +98,7 @@ class LQR(Controller):
         uss = ref.feedforwards(phase)
         if self.config.schedule == "frozen":
             uss[:] = uss[:-1].mean(axis=0)
-        gains = []
-        for v_d, w_d in uss:
-            A, B = error_model(v_d, w_d)
-            if np.linalg.matrix_rank(control.ctrb(A, B)) < 3:
-                raise ConfigError("reference", ref.params(),
-                                  f"linearised error model not stabilisable at v_d = {v_d:.4g}, w_d = {w_d:.4g}")
-            K, _, _ = control.lqr(A, B, Q, R)
-            gains.append(tuple(np.asarray(K).ravel().tolist()))
-        self._gains = gains
+        self._gains = [tuple(lqr_gain(v_d, w_d, Q, R).ravel().tolist()) for v_d, w_d in uss]
         self._period = ref.period
         self._knots = self.config.knots
 

@@ -78,7 +78,7 @@ def check_controller(cls: type, params: dict | None = None) -> None:
         raise ConformanceError(f"{cls.name}: config does not round-trip through resolved(): {spec}")
 
     problem, x0 = _problem()
-    first = _closed_loop(cls(**params), problem, x0, seed=3)
+    first = _closed_loop(ctrl, problem, x0, seed=3)
     second = _closed_loop(cls(**params), problem, x0, seed=3)
     if not np.array_equal(first, second):
         raise ConformanceError(f"{cls.name}: two runs with the same seed gave different inputs")
