@@ -57,12 +57,12 @@ def lqr_gain(v_d: float, w_d: float, Q: np.ndarray, R: np.ndarray) -> np.ndarray
     """K (2x3) of ``control.lqr`` on the error model at (v_d [m/s], w_d [rad/s]).
 
     Raises ConfigError when the model is not stabilisable there (its eigenvalues 0, +-i w_d
-    all lie on the imaginary axis, so stabilisable means controllable; it fails at v_d = 0).
+    all lie on the imaginary axis, so stabilisable means controllable; it fails at v_d = w_d = 0).
     """
     A, B = error_model(v_d, w_d)
     if np.linalg.matrix_rank(control.ctrb(A, B)) < 3:
         raise ConfigError("reference", {"v_d": v_d, "w_d": w_d},
-                          "linearised error model not stabilisable here (v_d = 0 leaves e_y uncontrollable)")
+                          "linearised error model not stabilisable here (e_y is unreachable)")
     K, _, _ = control.lqr(A, B, Q, R)
     return np.asarray(K)
 

@@ -1,0 +1,38 @@
+"""Kanayama et al. (1990) kinematic tracking law as a lanebench plugin.
+
+With the error in the robot frame e = R(theta)' (p_d - p), e_th = theta_d - theta:
+  v = v_d cos e_th + k_x e_x,   w = w_d + v_d (k_y e_y + k_th sin e_th).
+"""
+
+import math
+from dataclasses import dataclass
+
+from controllers import Controller
+from plants import ConfigError
+
+
+class Kanayama(Controller):
+    name = "kanayama"
+
+    @dataclass(frozen=True)
+    class Config:
+        """k_x [1/s], k_y [1/m^2], k_th [1/m]: positive gains."""
+
+        k_x: float = 2.0
+        k_y: float = 8.0
+        k_th: float = 4.0
+
+        def __post_init__(self):
+            for field in ("k_x", "k_y", "k_th"):
+                if getattr(self, field) <= 0:
+                    raise ConfigError(field, getattr(self, field), "must be positive")
+
+    def update(self, t, x):
+        xd, yd, thd = self.problem.reference.state(t)
+        v_d, w_d = self.problem.reference.feedforward(t)
+        c, s = math.cos(x[2]), math.sin(x[2])
+        ex = c * (xd - x[0]) + s * (yd - x[1])
+        ey = -s * (xd - x[0]) + c * (yd - x[1])
+        eth = math.remainder(thd - x[2], 2 * math.pi)
+        k = self.config
+        return (v_d * math.cos(eth) + k.k_x * ex, w_d + v_d * (k.k_y * ey + k.k_th * math.sin(eth)))

@@ -1,0 +1,34 @@
+import pytest
+
+from plants import ConfigError, Ellipse, Limits, Scenario
+
+BOX = Limits.symmetric(6.04, 6.04)
+
+
+def make(**kw):
+    args = dict(reference=Ellipse(), lane_half_width=0.2, x0=(1.1, 0.2, 0.0), limits=BOX)
+    args.update(kw)
+    return Scenario(**args)
+
+
+def test_paper_scenario_is_valid_and_has_the_papers_mismatch_bound():
+    s = make()
+    assert s.steps == 20000
+    assert s.mismatch_bound() == pytest.approx([5.0, 5.0], abs=1e-6)
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(dt=0.0), "dt"), (dict(dt=-1e-3), "dt"), (dict(horizon=1.0005), "horizon"),
+    (dict(x0=(1.0, 0.0)), "x0"), (dict(x0=(1.0, float("nan"), 0.0)), "x0"),
+    (dict(lane_half_width=0.0), "lane_half_width"), (dict(noise_std=(0.1, -0.1, 0.0)), "noise_std"),
+    (dict(x0=(1.6, 0.0, 0.0)), "x0"), (dict(disturbance=(float("inf"), 0.0)), "disturbance"),
+])
+def test_bad_scenarios_name_the_field(kw, field):
+    with pytest.raises(ConfigError) as info:
+        make(**kw)
+    assert info.value.field == field
+
+
+def test_outside_start_needs_explicit_permission():
+    s = make(x0=(1.6, 0.0, 0.0), allow_outside_start=True)
+    assert s.lane.offset(s.x0[:2], 0.0) == pytest.approx(-0.3)
