@@ -23,7 +23,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("suite", nargs="?", default=DEFAULT_SUITE,
                      help=f"a shipped suite name or a .toml file (default: {DEFAULT_SUITE})")
     run.add_argument("--out", type=Path, help="results folder (default: ./lanebench-results/<suite name>)")
-    run.add_argument("--jobs", type=int, help="worker processes (default: all cores)")
+    run.add_argument("--jobs", type=int, help="worker processes (default: all cores; 1 runs serially); "
+                     "with --dask local the number of Dask workers")
+    run.add_argument("--dask", metavar="ADDRESS", help="run on Dask: 'local' starts a LocalCluster, "
+                     "tcp://HOST:PORT connects to a running scheduler (needs the [dask] extra)")
     run.add_argument("--only", nargs="+", metavar="ID", help="run only these controller, scenario or run ids")
     run.add_argument("--seeds", type=int, metavar="N", help="override the suite's seeds with 0..N-1")
     run.add_argument("--fresh", action="store_true", help="ignore earlier results in the folder")
@@ -43,15 +46,23 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _progress():
-    from tqdm import tqdm
-    bar = tqdm(total=0, unit="run", file=sys.stderr, disable=None, dynamic_ncols=True)
+class _Progress:
+    """A tqdm bar with rate and ETA; runs already finished before this invocation count as its start."""
 
-    def update(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-    return bar, update
+    def __init__(self):
+        self.bar = None
+
+    def __call__(self, done: int, total: int) -> None:
+        from tqdm import tqdm
+        if self.bar is None:
+            self.bar = tqdm(total=total, initial=done, unit="run", file=sys.stderr, disable=None,
+                            dynamic_ncols=True, smoothing=0.1)
+        else:
+            self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def cmd_run(args) -> int:
@@ -65,14 +76,21 @@ def cmd_run(args) -> int:
         raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
     if args.seeds is not None and args.seeds < 1:
         raise LanebenchError(f"--seeds: must be at least 1, got {args.seeds}")
+    if args.dask is not None:
+        from compare.runner import DASK_INSTALL_HINT, dask_available
+        if not dask_available():
+            print(f"lanebench: error: --dask: {DASK_INSTALL_HINT}", file=sys.stderr)
+            return 2
     suite = load_suite(args.suite, seeds=args.seeds)
     out = args.out or Path("lanebench-results") / suite.name
-    bar, update = _progress()
+    bar = _Progress()
     try:
-        records = run_suite(suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=update)
+        records = run_suite(suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar,
+                            dask=args.dask)
     except KeyboardInterrupt:
         bar.close()
-        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun to continue)", file=sys.stderr)
+        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",
+              file=sys.stderr)
         return 130
     bar.close()
     summary = pd.DataFrame([summary_row(r) for r in records])

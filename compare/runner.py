@@ -1,4 +1,4 @@
-"""Running a suite: every run of a suite, serially or in a local process pool.
+"""Running a suite: every run of a suite, serially, in a local process pool or on Dask.
 
 Each run is executed and stored by the worker that ran it (``execute``), so a crash or a
 kill loses only the runs in flight; rerunning skips the finished ones.
@@ -6,8 +6,11 @@ kill loses only the runs in flight; rerunning skips the finished ones.
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import multiprocessing
 import os
+import signal
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -18,15 +21,17 @@ from compare.metrics import metrics
 from compare.simulate import simulate
 from compare.store import finished_ids, provenance, read_runs, write_run, write_summary
 from compare.suite import RunSpec, Suite, SuiteError, build_scenario
+from plants.errors import LanebenchError
 
 
-def execute(spec: RunSpec, out: Path | None = None) -> dict:
-    """Run one spec; store it under ``out`` if given; return its record.
+def run_one(spec: RunSpec) -> tuple[dict, object]:
+    """Run one spec; return its record and trace (None if the controller could not be built).
 
     A controller that fails to build or to run is a status in the record, never an exception.
     """
     record = {"run_id": spec.run_id, "suite": spec.suite, "scenario_id": spec.scenario_id,
-              "controller_id": spec.controller_id, "seed": spec.seed, "scenario": spec.scenario,
+              "controller_id": spec.controller_id, "seed": spec.seed, "case": spec.case,
+              "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
     scenario = build_scenario(spec.scenario)
     params = {k: v for k, v in spec.controller.items() if k != "kind"}
@@ -39,15 +44,46 @@ def execute(spec: RunSpec, out: Path | None = None) -> dict:
         trace = simulate(controller, scenario, seed=spec.seed)
         record.update(status=trace.status, message=trace.message, metrics=metrics(trace, scenario),
                       diagnostics=trace.diagnostics)
+    return record, trace
+
+
+def execute(spec: RunSpec, out: Path | None = None) -> dict:
+    """Run one spec; store it under ``out`` if given (trace, then record); return its record."""
+    record, trace = run_one(spec)
     if out is not None:
         write_run(Path(out), record, trace)
     return record
 
 
+SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+DASK_INSTALL_HINT = 'dask is not installed: pip install "lanebench[dask]" (or pip install "dask[distributed]")'
+
+
+class DaskMissingError(LanebenchError, ImportError):
+    """``--dask`` without dask.distributed installed."""
+
+
+@contextlib.contextmanager
+def _single_threaded_children():
+    """One BLAS thread in every process started inside (with more, tiny Riccati solves stall on 2 cores).
+
+    Set in this process's environment while workers start, since BLAS reads it at import.
+    """
+    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+    os.environ.update(SINGLE_THREAD_ENV)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
 def _worker_init() -> None:
-    # One BLAS thread per worker: with more, tiny Riccati solves stall on 2 cores.
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
-    os.environ["OMP_NUM_THREADS"] = "1"
+    # Ctrl-C reaches the whole process group: the parent handles it, workers finish their run.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
@@ -62,47 +98,112 @@ def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
     return [r for r in runs if {r.controller_id, r.scenario_id, r.run_id} & wanted]
 
 
+def _remove_stale_temporaries(out: Path) -> None:
+    """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
+    for folder in (out / "runs", out / "traces"):
+        for tmp in folder.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+
+def _forget(out: Path, run_ids: Iterable[str]) -> None:
+    for rid in run_ids:
+        (out / "runs" / f"{rid}.json").unlink(missing_ok=True)
+        (out / "traces" / f"{rid}.npz").unlink(missing_ok=True)
+
+
 def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterable[str] | None = None,
-              fresh: bool = False, progress: Callable[[int, int], None] | None = None) -> list[dict]:
+              fresh: bool = False, progress: Callable[[int, int], None] | None = None,
+              dask: str | None = None) -> list[dict]:
     """Run every (selected) run of ``suite`` into ``out``; return the records in suite order.
 
-    jobs: worker processes (default: all cores, at most one per run; 1 runs in this process).
-    fresh: rerun everything instead of skipping finished runs.
-    progress: called as progress(done, total) after each run.
+    jobs: worker processes (default: all cores, at most one per run; 1 runs serially in this process);
+        with ``dask = "local"`` the number of LocalCluster workers.
+    dask: None, ``"local"`` (start a LocalCluster) or a scheduler address ``tcp://HOST:PORT``; Dask
+        workers send record and trace back and this process writes them, so no shared disk is needed.
+    fresh: delete the selected runs' earlier results first and rerun them.
+    progress: called as progress(done, total) at the start and after each run.
+    Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
+    finished ones (errored runs are rerun). KeyboardInterrupt cancels the queued runs, lets the
+    ones in flight finish and store themselves, and propagates.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temporaries(out)
     runs = select(suite.runs(), only)
-    done = set() if fresh else finished_ids(out)
+    if fresh:
+        _forget(out, (r.run_id for r in runs))
+    done = finished_ids(out)
     todo = [r for r in runs if r.run_id not in done]
     total, count = len(runs), len(runs) - len(todo)
     if progress:
         progress(count, total)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    if jobs == 1:
+
+    def finished() -> None:
+        nonlocal count
+        count += 1
+        if progress:
+            progress(count, total)
+
+    if dask is not None:
+        _run_dask(todo, out, dask, jobs, finished)
+    elif todo and max(1, min(jobs or os.cpu_count() or 1, len(todo))) == 1:
         for spec in todo:
             execute(spec, out)
-            count += 1
-            if progress:
-                progress(count, total)
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init) as pool:
-            pending = {pool.submit(execute, spec, out) for spec in todo}
-            try:
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        fut.result()
-                        count += 1
-                        if progress:
-                            progress(count, total)
-            except BaseException:
-                for fut in pending:
-                    fut.cancel()
-                raise
+            finished()
+    elif todo:
+        _run_pool(todo, out, max(1, min(jobs or os.cpu_count() or 1, len(todo))), finished)
     by_id = {r["run_id"]: r for r in read_runs(out)}
     records = [by_id[r.run_id] for r in runs if r.run_id in by_id]
     ours = {r["run_id"] for r in records}
     write_summary(out, records + [r for r in by_id.values() if r["run_id"] not in ours])
     return records
+
+
+def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None]) -> None:
+    """The local process pool (spawned workers, one BLAS thread each, SIGINT left to the parent)."""
+    ctx = multiprocessing.get_context("spawn")
+    with _single_threaded_children():
+        pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
+        try:
+            pending = {pool.submit(execute, spec, out) for spec in todo}
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    fut.result()
+                    finished()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def dask_available() -> bool:
+    return importlib.util.find_spec("distributed") is not None
+
+
+def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, finished: Callable[[], None]) -> None:
+    """Dask: ``address`` is ``"local"`` (a LocalCluster of ``jobs`` single-threaded worker processes)
+    or a scheduler address. Workers return (record, trace); this process stores each as it arrives
+    and drops it, so memory stays flat however many runs there are."""
+    if not dask_available():
+        raise DaskMissingError(DASK_INSTALL_HINT)
+    from distributed import Client, LocalCluster, as_completed
+
+    with contextlib.ExitStack() as stack:
+        if address == "local":
+            stack.enter_context(_single_threaded_children())
+            cluster = stack.enter_context(LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1,
+                                                       processes=True, dashboard_address=None))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(address, timeout="10s"))
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise LanebenchError(f"--dask: cannot reach a Dask scheduler at {address!r}: {exc}") from None
+        futures = [client.submit(run_one, spec, key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
+        try:
+            for fut in as_completed(futures):
+                record, trace = fut.result()
+                write_run(out, record, trace)
+                fut.release()
+                finished()
+        finally:
+            client.cancel(futures)

@@ -13,14 +13,27 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 import controllers
 from plants import Limits, Scenario, make_reference
 from plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
-SUITE_KEYS = ("name", "description", "seeds", "scenario_defaults", "scenarios", "controllers")
+SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
 SCENARIO_KEYS = ("id", "reference", "lane_half_width", "x0", "horizon", "dt", "limits", "noise_std",
-                 "disturbance", "allow_outside_start")
+                 "disturbance", "allow_outside_start", "sweep")
+# Sweep axes, in the fixed order in which grids are expanded and random draws are made.
+#   offset [r_hw]   initial lateral offset along the reference normal at t = 0, a fraction of r_hw in (-1, 1)
+#   heading [rad]   initial heading relative to theta_d(0)
+#   lane_half_width [m]
+#   noise_scale     multiplies the row's noise_std
+#   disturbance_scale  multiplies the row's disturbance
+#   reference       a list of reference tables (kind and parameters)
+SWEEP_AXES = ("reference", "lane_half_width", "offset", "heading", "noise_scale", "disturbance_scale")
+SWEEP_KEYS = ("mode", "draws") + SWEEP_AXES
+SWEEP_STREAM = 104729  # SeedSequence word of the sweep-draw stream
+RUN_SEED_STREAM = 1299709  # SeedSequence word of the per-run seeds
 LIMIT_KEYS = ("v_min", "v_max", "w_min", "w_max")
 
 
@@ -38,6 +51,9 @@ class RunSpec:
     controller_id: str
     controller: dict
     seed: int
+    case: int = 0  # draw index within the scenario's sweep (0 without a sweep)
+    replicate: int = 0  # entry of the suite's seeds this run repeats the draw with
+    draw: tuple = ()  # (axis, value) pairs of the sweep draw; empty without a sweep
 
     @property
     def run_id(self) -> str:
@@ -49,17 +65,35 @@ class RunSpec:
 
 
 @dataclass(frozen=True)
+class Case:
+    """One paired sample of a scenario: a resolved scenario spec and the seed every controller runs it with."""
+
+    index: int
+    replicate: int
+    seed: int
+    spec: dict
+    draw: tuple = ()
+
+
+@dataclass(frozen=True)
 class Suite:
     name: str
     path: str
     seeds: tuple[int, ...]
-    scenarios: tuple[tuple[str, dict], ...]  # (id, resolved scenario spec)
+    scenarios: tuple[tuple[str, dict], ...]  # (id, resolved scenario spec of the row, before any sweep)
     controllers: tuple[tuple[str, dict], ...]  # (id, resolved controller spec)
+    cases: tuple[tuple[Case, ...], ...] = ()  # per scenario: its samples (sweep draws x seeds)
+    seed: int = 0
 
     def runs(self) -> list[RunSpec]:
-        """Every run, scenario-major then controller then seed: a deterministic order."""
-        return [RunSpec(self.name, sid, sspec, cid, cspec, seed)
-                for sid, sspec in self.scenarios for cid, cspec in self.controllers for seed in self.seeds]
+        """Every run, scenario-major, then controller, then case: a deterministic order.
+
+        Paired design: every controller of a scenario runs the same cases (same spec, same seed).
+        """
+        cases = self.cases or tuple(tuple(Case(0, s, s, spec) for s in self.seeds) for _, spec in self.scenarios)
+        return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw)
+                for (sid, _), scases in zip(self.scenarios, cases) for cid, cspec in self.controllers
+                for case in scases]
 
 
 def shipped_suites() -> dict[str, Path]:
@@ -121,13 +155,127 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     if not isinstance(name, str) or not name:
         _fail("", "name", name, "must be a non-empty string")
     seeds = _seeds(data.get("seeds", 1) if seeds_override is None else seeds_override)
+    suite_seed = data.get("seed", 0)
+    if isinstance(suite_seed, bool) or not isinstance(suite_seed, int) or suite_seed < 0:
+        _fail("", "seed", suite_seed, "must be a non-negative integer")
     defaults = data.get("scenario_defaults", {})
     if not isinstance(defaults, dict):
         _fail("", "scenario_defaults", defaults, "must be a table")
     _check_keys("scenario_defaults.", defaults, [k for k in SCENARIO_KEYS if k != "id"])
-    scenarios = _unique_rows(data, "scenarios", lambda where, row: _scenario({**defaults, **row}, where))
+    resolved = _unique_rows(data, "scenarios",
+                            lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
     rows = _unique_rows(data, "controllers", _controller)
-    return Suite(name, str(path), seeds, tuple(scenarios), tuple(rows))
+    return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
+                 tuple(cases for _, (_, cases) in resolved), suite_seed)
+
+
+def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ...]) -> tuple[dict, tuple]:
+    """The row's resolved spec and its cases: the row itself once per seed, or its sweep draws x seeds."""
+    sweep = row.get("sweep")
+    base = {k: v for k, v in row.items() if k != "sweep"}
+    if sweep is None:
+        spec = _scenario(base, where)
+        return spec, tuple(Case(0, s, s, spec) for s in seeds)
+    if not isinstance(sweep, dict):
+        _fail(where, "sweep", sweep, "must be a table")
+    _check_keys(where + "sweep.", sweep, SWEEP_KEYS)
+    if "x0" not in base and isinstance(base.get("reference"), dict) and "kind" in base["reference"]:
+        base["x0"] = _apply_draw(base, {"offset": 0.0})["x0"]  # on the centreline at t = 0
+    spec = _scenario(base, where)
+    draws = _sweep_draws(sweep, where + "sweep.", suite_seed, row["id"])
+    cases = []
+    for j, draw in enumerate(draws):
+        try:
+            case_spec = _scenario({**_apply_draw(base, dict(draw)), "id": row["id"]}, "")
+        except ConfigError as exc:
+            raise ConfigError(f"{where}sweep draw {j} {dict(draw)}: {exc.field}", exc.value, exc.reason) from None
+        for s in seeds:
+            cases.append(Case(j, s, run_seed(suite_seed, row["id"], j, s), case_spec, draw))
+    return spec, tuple(cases)
+
+
+def _word(text: str) -> int:
+    """A stable 32-bit word from a string (scenario ids enter seeds through it)."""
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
+
+
+def run_seed(suite_seed: int, scenario_id: str, case: int, replicate: int) -> int:
+    """The seed of every controller's run of one case: a function of the suite seed, the scenario id,
+    the draw index and the replicate only (never of time, controller or execution order)."""
+    words = np.random.SeedSequence([suite_seed, _word(scenario_id), case, replicate, RUN_SEED_STREAM])
+    hi, lo = (int(w) for w in words.generate_state(2, np.uint32))
+    return ((hi << 32) | lo) >> 2  # 62 bits: an exact integer in JSON, CSV and pandas
+
+
+def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> list[tuple]:
+    """The sweep's draws as tuples of (axis, value) in SWEEP_AXES order.
+
+    grid: the Cartesian product of the listed values of each axis.
+    random: ``draws`` samples; a numeric axis [lo, hi] is uniform on it, ``reference`` a uniform
+    choice from its list. Draw j comes from its own generator seeded by (suite seed, scenario id, j),
+    so adding draws never changes the earlier ones.
+    """
+    mode = sweep.get("mode", "grid")
+    if mode not in ("grid", "random"):
+        _fail(where, "mode", mode, "must be 'grid' or 'random'")
+    axes = [a for a in SWEEP_AXES if a in sweep]
+    if not axes:
+        _fail(where, "", sweep, f"names no axis; axes: {', '.join(SWEEP_AXES)}")
+    for axis in axes:
+        values = sweep[axis]
+        if not isinstance(values, list) or not values:
+            _fail(where, axis, values, "must be a non-empty list")
+        if axis == "reference":
+            if not all(isinstance(v, dict) and "kind" in v for v in values):
+                _fail(where, axis, values, "must be a list of reference tables with a 'kind'")
+        elif not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            _fail(where, axis, values, "must be a list of numbers")
+        elif mode == "random" and (len(values) != 2 or values[0] > values[1]):
+            _fail(where, axis, values, "in random mode must be a range [lo, hi] with lo <= hi")
+        if axis == "offset" and any(abs(v) >= 1 for v in values):
+            _fail(where, axis, values, "is a fraction of the lane half-width: each value must lie in (-1, 1)")
+    if mode == "grid":
+        if "draws" in sweep:
+            _fail(where, "draws", sweep["draws"], "only applies to mode = 'random'")
+        grid = [()]
+        for axis in axes:
+            grid = [g + ((axis, v),) for g in grid for v in sweep[axis]]
+        return grid
+    n = sweep.get("draws")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        _fail(where, "draws", n, "random mode needs a positive integer number of draws")
+    out = []
+    for j in range(n):
+        rng = np.random.default_rng([suite_seed, _word(scenario_id), j, SWEEP_STREAM])
+        draw = []
+        for axis in axes:
+            values = sweep[axis]
+            if axis == "reference":
+                draw.append((axis, values[int(rng.integers(len(values)))]))
+            else:
+                draw.append((axis, float(rng.uniform(values[0], values[1]))))
+        out.append(tuple(draw))
+    return out
+
+
+def _apply_draw(base: dict, draw: dict) -> dict:
+    """The raw scenario spec of one draw (see SWEEP_AXES for the meaning of each axis)."""
+    spec = dict(base)
+    if "reference" in draw:
+        spec["reference"] = draw["reference"]
+    if "lane_half_width" in draw:
+        spec["lane_half_width"] = draw["lane_half_width"]
+    if "noise_scale" in draw:
+        spec["noise_std"] = [draw["noise_scale"] * s for s in base.get("noise_std", (0.0, 0.0, 0.0))]
+    if "disturbance_scale" in draw:
+        spec["disturbance"] = [draw["disturbance_scale"] * d for d in base.get("disturbance", (0.0, 0.0))]
+    if "offset" in draw or "heading" in draw:
+        ref_spec = dict(spec["reference"])
+        ref = make_reference(ref_spec.pop("kind"), **ref_spec)
+        xd, yd, thd = ref.state(0.0)
+        d = draw.get("offset", 0.0) * spec["lane_half_width"]
+        spec["x0"] = [xd - d * math.sin(thd), yd + d * math.cos(thd), thd + draw.get("heading", 0.0)]
+    return spec
 
 
 def _seeds(value) -> tuple[int, ...]:
