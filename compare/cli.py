@@ -37,6 +37,16 @@ def _parser() -> argparse.ArgumentParser:
     table.add_argument("dir", type=Path)
     table.add_argument("--format", choices=("md", "csv", "latex"), default="md")
     table.add_argument("--metrics", nargs="+", metavar="NAME", help="columns (default: the main ones)")
+    table.add_argument("--stats", action="store_true", help="mean [bootstrap 95%% CI], median and violation rate "
+                       "[Wilson 95%%] per (scenario, controller), best per column in bold")
+    table.add_argument("--baseline", metavar="ID", help="with --stats: also the paired comparison (Wilcoxon "
+                       "signed-rank, rank-biserial r) of every controller against this one")
+
+    report = sub.add_parser("report", help="write DIR/report.md: statistics, paired comparison, figures, "
+                            "provenance and the command that reproduces it")
+    report.add_argument("dir", type=Path)
+    report.add_argument("--baseline", metavar="ID", help="controller to compare against (default: the first)")
+    report.add_argument("--dest", type=Path, help="the Markdown file (default: DIR/report.md)")
     plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
                           "margin and Pareto plots (PNG and PDF)")
     plot.add_argument("dir", type=Path)
@@ -83,6 +93,9 @@ def cmd_run(args) -> int:
             return 2
     suite = load_suite(args.suite, seeds=args.seeds)
     out = args.out or Path("lanebench-results") / suite.name
+    from compare.report import record_invocation
+    out.mkdir(parents=True, exist_ok=True)
+    record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh)
     bar = _Progress()
     try:
         records = run_suite(suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar,
@@ -125,7 +138,25 @@ def cmd_list(args) -> int:
 
 def cmd_table(args) -> int:
     from compare.tables import DEFAULT_METRICS, comparison, load_summary, render
-    print(render(comparison(load_summary(args.dir), args.metrics or DEFAULT_METRICS), args.format), end="")
+    summary = load_summary(args.dir)
+    if not args.stats:
+        if args.baseline:
+            raise LanebenchError("--baseline: needs --stats")
+        print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format), end="")
+        return 0
+    from compare import stats
+    metrics = args.metrics or stats.STAT_METRICS
+    cells, bold = stats.stats_table(stats.describe(summary, metrics), metrics)
+    print(render(cells, args.format, bold), end="")
+    if args.baseline:
+        print()
+        print(render(stats.paired_table(stats.paired(summary, args.baseline, metrics)), args.format), end="")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from compare.report import write_report
+    print(write_report(args.dir, args.baseline, args.dest))
     return 0
 
 
@@ -144,7 +175,7 @@ def cmd_plot(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot}[args.command](args)
+        return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot, "report": cmd_report}[args.command](args)
     except LanebenchError as exc:
         print(f"lanebench: error: {exc}", file=sys.stderr)
         return 2

@@ -63,21 +63,28 @@ def _cell(value) -> str:
     return f"{value:.4g}"
 
 
-def render(table: pd.DataFrame, fmt: str = "md") -> str:
-    """The table as Markdown, CSV or LaTeX (booktabs) text."""
+def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = None) -> str:
+    """The table as Markdown, CSV or LaTeX (booktabs) text; ``bold`` (same shape, bool) marks cells
+    in bold (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV)."""
     if fmt == "csv":
         return table.to_csv(index=False)
     header = [LABELS.get(c, c) for c in table.columns]
     body = [[_cell(v) for v in row] for row in table.itertuples(index=False)]
+    marks = bold.to_numpy(dtype=bool) if bold is not None else None
     if fmt == "md":
+        if marks is not None:
+            body = [[f"**{c}**" if marks[i, j] else c for j, c in enumerate(r)] for i, r in enumerate(body)]
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
         lines += ["| " + " | ".join(r) + " |" for r in body]
         return "\n".join(lines) + "\n"
     if fmt == "latex":
         esc = lambda s: s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
+        body = [[esc(c) for c in r] for r in body]
+        if marks is not None:
+            body = [[rf"\textbf{{{c}}}" if marks[i, j] else c for j, c in enumerate(r)] for i, r in enumerate(body)]
         lines = [r"\begin{tabular}{ll" + "r" * (len(header) - 2) + "}", r"\toprule",
                  " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
-        lines += [" & ".join(esc(c) for c in r) + r" \\" for r in body]
+        lines += [" & ".join(r) + r" \\" for r in body]
         lines += [r"\bottomrule", r"\end{tabular}"]
         return "\n".join(lines) + "\n"
     raise LanebenchError(f"unknown table format {fmt!r}; known: {', '.join(FORMATS)}")

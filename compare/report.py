@@ -1,0 +1,112 @@
+"""``lanebench report DIR``: one Markdown file with the statistics, the figures, the provenance
+of the runs and the exact command that reproduces them.
+
+``lanebench run`` leaves DIR/invocation.json (the suite file, its SHA-256, the options that
+change results) and DIR/suite.toml (a copy of the suite as run); the report reads both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shlex
+import time
+from collections import Counter
+from pathlib import Path
+
+import pandas as pd
+
+from compare import plots, stats
+from compare.store import atomic_write, read_runs
+from compare.tables import load_summary, render
+
+INVOCATION = "invocation.json"
+
+
+def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
+    """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
+    out = Path(out)
+    text = Path(suite_path).read_bytes()
+    atomic_write(out / "suite.toml", text)
+    info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
+            "only": list(only) if only else None, "fresh": fresh,
+            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
+
+
+def reproduce_command(out: Path) -> str:
+    """The ``lanebench run`` command that reproduces the results in ``out`` (into the same folder)."""
+    path = Path(out) / INVOCATION
+    if not path.is_file():
+        return f"lanebench run {shlex.quote(str(Path(out) / 'suite.toml'))} --out {shlex.quote(str(out))}"
+    info = json.loads(path.read_text())
+    cmd = ["lanebench", "run", info["suite"], "--out", str(out)]
+    if info.get("seeds"):
+        cmd += ["--seeds", str(info["seeds"])]
+    if info.get("only"):
+        cmd += ["--only", *info["only"]]
+    return " ".join(shlex.quote(c) for c in cmd)
+
+
+def _provenance(out: Path) -> list[str]:
+    """Counts of statuses, commits, versions and platforms over every stored run."""
+    commits, versions, platforms, statuses, suites = Counter(), Counter(), Counter(), Counter(), Counter()
+    for r in read_runs(out):
+        p = r.get("provenance", {})
+        commits[p.get("git_commit") or "unknown"] += 1
+        versions[json.dumps(p.get("versions", {}), sort_keys=True)] += 1
+        platforms[f"{p.get('platform')} ({p.get('machine')}), Python {p.get('python')}"] += 1
+        statuses[r.get("status")] += 1
+        suites[r.get("suite")] += 1
+    lines = [f"- runs: {sum(statuses.values())} ({', '.join(f'{k}: {v}' for k, v in sorted(statuses.items()))})",
+             f"- suites: {', '.join(f'{k} ({v})' for k, v in suites.items())}"]
+    lines += [f"- git commit `{c}`: {n} runs" for c, n in commits.most_common()]
+    for v, n in versions.most_common():
+        lines.append(f"- versions ({n} runs): " + ", ".join(f"{k} {x}" for k, x in json.loads(v).items()))
+    lines += [f"- platform ({n} runs): {p}" for p, n in platforms.most_common()]
+    inv = Path(out) / INVOCATION
+    if inv.is_file():
+        info = json.loads(inv.read_text())
+        lines.append(f"- suite file `{info['suite']}`, SHA-256 `{info['suite_sha256']}` (copy: `suite.toml`), "
+                     f"last run started {info['time_utc']}")
+    return lines
+
+
+def write_report(out: Path, baseline: str | None = None, dest: Path | None = None,
+                 metrics=stats.STAT_METRICS, seed: int = stats.BOOTSTRAP_SEED) -> Path:
+    """Write DIR/report.md (or ``dest``) with figures under DIR/figures; return its path."""
+    out = Path(out)
+    dest = Path(dest) if dest else out / "report.md"
+    summary = load_summary(out)
+    controllers = list(dict.fromkeys(summary["controller"]))
+    baseline = baseline or controllers[0]
+    desc = stats.describe(summary, metrics, seed=seed)
+    cells, bold = stats.stats_table(desc, metrics)
+    pairs = stats.paired(summary, baseline, metrics) if len(controllers) > 1 else pd.DataFrame()
+    figures = plots.plot_suite(out, summary, out / "figures")
+    rel = lambda p: Path(os.path.relpath(Path(p).resolve(), dest.parent.resolve())).as_posix()  # noqa: E731
+    lines = [f"# lanebench report: {out.name}", "",
+             "Per (scenario, controller): `n` runs with metrics (status ok or diverged; errored runs have none) "
+             f"summarised by each cell; mean with a percentile-bootstrap {stats.CONFIDENCE:.0%} CI "
+             f"({stats.BOOTSTRAP_RESAMPLES} resamples, seed {seed}); violation rate with the Wilson interval. "
+             "Bold: best value of the column within its scenario (lower is better except for min_margin). "
+             "Timing metrics (compute_*) depend on the machine and its load.", "",
+             "## Statistics", "", render(cells, "md", bold)]
+    if len(pairs):
+        lines += [f"## Paired comparison against `{baseline}`", "",
+                  "Pairs matched by scenario and seed (the same initial condition, noise and disturbance); "
+                  "median difference = controller - baseline; Wilcoxon signed-rank test (scipy, two-sided); "
+                  "effect r = matched-pairs rank-biserial correlation (> 0: the controller's values are larger).",
+                  "", render(stats.paired_table(pairs), "md")]
+    lines += ["## Figures", ""]
+    for path in figures:
+        if path.suffix == ".png":
+            lines += [f"![{path.stem}]({rel(path)})", f"({path.stem}: [PDF]({rel(path.with_suffix('.pdf'))}))", ""]
+    lines += ["## Provenance", "", *_provenance(out), "", "## Reproduce", "", "```sh",
+              reproduce_command(out), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
+              "```", "",
+              "Run results depend only on the suite (its runs' seeds derive from the suite seed and each run's "
+              "index), not on `--jobs` or `--dask`; timing metrics are the exception.", ""]
+    atomic_write(dest, "\n".join(lines).encode())
+    return dest

@@ -1,0 +1,223 @@
+"""Statistics of a suite per (scenario, controller) and metric, and paired comparisons.
+
+- mean, median and a seeded percentile-bootstrap 95 % confidence interval of the mean;
+- the violation rate with its Wilson score interval;
+- paired comparison against a baseline controller: the runs of one scenario are matched
+  by seed (every controller runs the same cases with the same seed, see ``compare.suite``),
+  Wilcoxon signed-rank test (scipy) on the differences and the matched-pairs rank-biserial
+  correlation as effect size.
+Runs with status ``error`` have no metrics and are left out; the count of runs each cell
+summarises is reported with it. Non-finite values (``J_paper`` = inf after a violation) stay
+in the mean and median (which then read inf) and are dropped from paired tests.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from plants.errors import LanebenchError
+
+CONFIDENCE = 0.95
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 20240  # default seed of the bootstrap resampling
+STAT_METRICS = ("time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper", "updates",
+                "compute_p50_ms")
+HIGHER_IS_BETTER = frozenset({"min_margin", "reduction_pct", "min_interevent", "median_interevent"})
+TIMING_METRICS = frozenset({"compute_p50_ms", "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s"})
+
+
+def numeric(col: pd.Series) -> np.ndarray:
+    """A summary column as floats (True/False -> 1/0, "inf" -> inf, blanks -> NaN)."""
+    return pd.to_numeric(col.replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}),
+                         errors="coerce").to_numpy(dtype=float)
+
+
+def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES,
+                 seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """Percentile-bootstrap confidence interval of the mean of ``values``.
+
+    ``resamples`` resamples of size n drawn with replacement by numpy's default generator seeded
+    with ``seed``; the interval is the (1 - c)/2 and (1 + c)/2 percentiles of the resampled means.
+    NaN for an empty sample; a non-finite value in the sample makes the bounds non-finite.
+    """
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        return math.nan, math.nan
+    if x.size == 1 or np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    rng = np.random.default_rng(seed)
+    means = np.empty(resamples)
+    block = max(1, 2_000_000 // x.size)  # bound the index matrix to ~16 MB
+    for lo in range(0, resamples, block):
+        n = min(block, resamples - lo)
+        with np.errstate(invalid="ignore"):
+            means[lo:lo + n] = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
+    alpha = 1.0 - confidence
+    lo, hi = np.percentile(means, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return float(lo), float(hi)
+
+
+def wilson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k/n (NaN, NaN for n = 0).
+
+    (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n), z the normal quantile.
+    """
+    if n == 0:
+        return math.nan, math.nan
+    z = float(sps.norm.ppf(0.5 + confidence / 2))
+    p = k / n
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    den = 1 + z * z / n
+    lo = 0.0 if k == 0 else (centre - half) / den  # exact 0 and 1 at the ends (no rounding residue)
+    hi = 1.0 if k == n else (centre + half) / den
+    return lo, hi
+
+
+def rank_biserial(d) -> float:
+    """Matched-pairs rank-biserial correlation of differences d: (W+ - W-) / (W+ + W-).
+
+    Ranks of |d| over the non-zero differences (ties get average ranks); +1 when every
+    difference is positive, -1 when every one is negative; NaN when all are zero.
+    """
+    d = np.asarray(d, dtype=float)
+    d = d[d != 0]
+    if d.size == 0:
+        return math.nan
+    ranks = sps.rankdata(np.abs(d))
+    w_plus, w_minus = ranks[d > 0].sum(), ranks[d < 0].sum()
+    return float((w_plus - w_minus) / (w_plus + w_minus))
+
+
+def wilcoxon(d) -> tuple[float, float]:
+    """(statistic, two-sided p) of scipy's Wilcoxon signed-rank test on the differences d.
+
+    (NaN, NaN) for no pairs; (0, 1) when every difference is zero (the controllers agree exactly).
+    """
+    d = np.asarray(d, dtype=float)
+    if d.size == 0:
+        return math.nan, math.nan
+    if np.all(d == 0):
+        return 0.0, 1.0
+    with warnings.catch_warnings():  # scipy warns about ties and small samples; the p-value is what it is
+        warnings.simplefilter("ignore")
+        res = sps.wilcoxon(d)
+    return float(res.statistic), float(res.pvalue)
+
+
+def _groups(summary: pd.DataFrame):
+    done = summary[summary["status"] != "error"]
+    for key, group in summary.groupby(["scenario", "controller"], sort=False):
+        yield key, group, done.loc[done.index.intersection(group.index)]
+
+
+def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_SEED) -> pd.DataFrame:
+    """One row per (scenario, controller): runs, failed, n (runs with metrics), the violation rate
+    with its Wilson interval, and <metric>_mean, _median, _ci_lo, _ci_hi for each metric."""
+    unknown = [m for m in metrics if m not in summary.columns]
+    if unknown:
+        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(summary.columns[6:])}")
+    rows = []
+    for (scenario, controller), group, done in _groups(summary):
+        n = len(done)
+        k = int(np.nansum(numeric(done["violated"]))) if n else 0
+        lo, hi = wilson(k, n)
+        row = {"scenario": scenario, "controller": controller, "runs": len(group),
+               "failed": int((group["status"] != "ok").sum()), "n": n, "violations": k,
+               "violation_rate": k / n if n else math.nan, "violation_lo": lo, "violation_hi": hi}
+        for m in metrics:
+            x = numeric(done[m])
+            x = x[~np.isnan(x)]
+            row[f"{m}_mean"] = float(x.mean()) if x.size else math.nan
+            row[f"{m}_median"] = float(np.median(x)) if x.size else math.nan
+            row[f"{m}_ci_lo"], row[f"{m}_ci_hi"] = bootstrap_ci(x, seed=seed)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.DataFrame:
+    """Each controller vs ``baseline`` per scenario and metric, pairs matched by seed.
+
+    Columns: scenario, controller, metric, pairs, median_diff (controller - baseline),
+    wilcoxon_stat, p_value, effect (rank-biserial r of controller - baseline; > 0 means the
+    controller's values are larger).
+    """
+    if baseline not in set(summary["controller"]):
+        raise LanebenchError(f"--baseline: no controller {baseline!r} in these results; "
+                             f"known: {', '.join(dict.fromkeys(summary['controller']))}")
+    done = summary[summary["status"] != "error"]
+    rows = []
+    for scenario, sgroup in done.groupby("scenario", sort=False):
+        base = sgroup[sgroup["controller"] == baseline].set_index("seed")
+        if base.index.has_duplicates:
+            raise LanebenchError(f"scenario {scenario!r}: baseline {baseline!r} has repeated seeds; "
+                                 "pairs cannot be matched")
+        for controller, group in sgroup.groupby("controller", sort=False):
+            if controller == baseline:
+                continue
+            other = group.set_index("seed")
+            common = other.index.intersection(base.index)
+            for m in metrics:
+                d = numeric(other.loc[common, m]) - numeric(base.loc[common, m])
+                d = d[np.isfinite(d)]
+                stat, p = wilcoxon(d)
+                rows.append({"scenario": scenario, "controller": controller, "metric": m, "pairs": int(d.size),
+                             "median_diff": float(np.median(d)) if d.size else math.nan,
+                             "wilcoxon_stat": stat, "p_value": p, "effect": rank_biserial(d)})
+    return pd.DataFrame(rows)
+
+
+def _fmt(x: float) -> str:
+    if isinstance(x, float) and math.isnan(x):
+        return "–"
+    if isinstance(x, float) and math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return f"{x:.4g}"
+
+
+def _best(values: pd.Series, higher: bool) -> pd.Series:
+    """True where a value is the best of its column (ties all marked; NaN never)."""
+    v = values.astype(float)
+    if v.isna().all():
+        return pd.Series(False, index=v.index)
+    target = v.max() if higher else v.min()
+    return v == target
+
+
+def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The describe() frame as a table of text cells and the mask of best cells per column and scenario.
+
+    Columns: scenario, controller, n (runs each cell summarises), violation rate [Wilson 95 %],
+    then per metric its mean [bootstrap 95 % CI] and median.
+    """
+    cells = pd.DataFrame({"scenario": desc["scenario"], "controller": desc["controller"], "n": desc["n"]})
+    bold = pd.DataFrame(False, index=desc.index, columns=["scenario", "controller", "n"])
+    cells["violation rate [95% CI]"] = [f"{_fmt(r)} [{_fmt(lo)}, {_fmt(hi)}]" for r, lo, hi in
+                                        zip(desc["violation_rate"], desc["violation_lo"], desc["violation_hi"])]
+    groups = desc.groupby("scenario", sort=False).groups
+    columns = [("violation rate [95% CI]", "violation_rate", False)]
+    for m in metrics:
+        mean_col, med_col = f"{m} mean [95% CI]", f"{m} median"
+        cells[mean_col] = [f"{_fmt(v)} [{_fmt(lo)}, {_fmt(hi)}]" for v, lo, hi in
+                           zip(desc[f"{m}_mean"], desc[f"{m}_ci_lo"], desc[f"{m}_ci_hi"])]
+        cells[med_col] = [_fmt(v) for v in desc[f"{m}_median"]]
+        columns += [(mean_col, f"{m}_mean", m in HIGHER_IS_BETTER), (med_col, f"{m}_median", m in HIGHER_IS_BETTER)]
+    for col, source, higher in columns:
+        bold[col] = False
+        for idx in groups.values():
+            if len(idx) > 1:
+                bold.loc[idx, col] = _best(desc.loc[idx, source], higher)
+    return cells, bold[cells.columns]
+
+
+def paired_table(pairs: pd.DataFrame) -> pd.DataFrame:
+    """The paired() frame as text cells: pairs, median difference, Wilcoxon p and rank-biserial r."""
+    return pd.DataFrame({"scenario": pairs["scenario"], "controller": pairs["controller"], "metric": pairs["metric"],
+                         "pairs": pairs["pairs"], "median diff": [_fmt(v) for v in pairs["median_diff"]],
+                         "Wilcoxon p": [_fmt(v) for v in pairs["p_value"]],
+                         "effect r": [_fmt(v) for v in pairs["effect"]]})
