@@ -155,7 +155,7 @@ def _unique_rows(data: dict, key: str, resolve) -> list[tuple[str, dict]]:
         if rid in seen:
             _fail(where, "id", rid, "is used twice")
         seen.add(rid)
-        out.append((rid, resolve(f"{key}[{i}] (id {rid!r}).", row)))
+        out.append((rid, resolve(f'{key}[{i}] (id "{rid}").', row)))
     return out
 
 

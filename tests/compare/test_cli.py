@@ -1,0 +1,162 @@
+"""The command line through subprocess: run, list, table and every bad input of the suite format."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+SUITE = """
+name = "tiny"
+seeds = [0, 1]
+
+[scenario_defaults]
+horizon = 0.5
+dt = 0.001
+limits = { v_max = 6.04, w_max = 6.04 }
+
+[[scenarios]]
+id = "ellipse"
+reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
+lane_half_width = 0.2
+x0 = [1.1, 0.2, 0.0]
+
+[[controllers]]
+id = "lqr"
+kind = "lqr"
+
+[[controllers]]
+id = "lqr_20hz"
+kind = "lqr"
+trigger = { kind = "periodic", rate_hz = 20 }
+"""
+
+
+def lanebench(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "compare", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cli")
+    suite = folder / "tiny.toml"
+    suite.write_text(SUITE)
+    out = folder / "res"
+    proc = lanebench("run", suite, "--out", out, "--jobs", "2")
+    return proc, out, suite
+
+
+def test_run_prints_the_table_and_writes_the_result_contract(finished):
+    proc, out, _ = finished
+    assert proc.returncode == 0, proc.stderr
+    assert "| ellipse | lqr | 2 | 0 |" in proc.stdout and "| ellipse | lqr_20hz | 2 | 0 |" in proc.stdout
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert len(rows) == 4 and {r["status"] for r in rows} == {"ok"}
+    for col in ("run_id", "suite", "scenario", "controller", "seed", "violated", "time_outside", "max_excursion",
+                "min_margin", "rms_pos", "final_pos", "J_quad", "J_paper", "updates", "reduction_pct",
+                "min_interevent", "compute_p50_ms", "compute_p95_ms", "compute_total_s", "saturated_frac"):
+        assert col in rows[0]
+    periodic = [r for r in rows if r["controller"] == "lqr_20hz"]
+    assert [int(r["updates"]) for r in periodic] == [10, 10]  # 0.5 s at 20 Hz, first sample at k = 0
+    rec = json.loads((out / "runs" / f"{rows[0]['run_id']}.json").read_text())
+    assert rec["status"] == "ok" and rec["controller"]["kind"] == "lqr" and rec["scenario"]["dt"] == 0.001
+    assert rec["provenance"]["versions"]["numpy"] == np.__version__
+    with np.load(out / "traces" / f"{rows[0]['run_id']}.npz") as tr:
+        assert tr["t"].shape == (501,) and tr["x"].shape == (501, 3) and tr["x_ref"].shape == (501, 3)
+        assert tr["u"].shape == (500, 2) and tr["u_cmd"].shape == (500, 2) and tr["updated"].dtype == bool
+
+
+def test_rerun_skips_finished_runs_and_same_seed_is_bitwise_reproducible(finished, tmp_path):
+    proc, out, suite = finished
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "runs").iterdir()}
+    again = lanebench("run", suite, "--out", out)
+    assert again.returncode == 0
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "runs").iterdir()} == before
+    serial = lanebench("run", suite, "--out", tmp_path / "serial", "--jobs", "1", "--only", "lqr")
+    assert serial.returncode == 0, serial.stderr
+    rows = {r["run_id"]: r for r in csv.DictReader(open(out / "summary.csv"))}
+    for r in csv.DictReader(open(tmp_path / "serial" / "summary.csv")):
+        assert r["J_quad"] == rows[r["run_id"]]["J_quad"] and r["min_margin"] == rows[r["run_id"]]["min_margin"]
+
+
+@pytest.mark.parametrize("fmt, marker", [("md", "| scenario |"), ("csv", "scenario,controller"),
+                                         ("latex", r"\toprule")])
+def test_table_formats(finished, fmt, marker):
+    _, out, _ = finished
+    proc = lanebench("table", out, "--format", fmt, "--metrics", "updates", "J_quad")
+    assert proc.returncode == 0 and marker in proc.stdout
+    assert "J" in proc.stdout and "updates" in proc.stdout
+
+
+def test_list_shows_controllers_references_and_suites():
+    proc = lanebench("list")
+    assert proc.returncode == 0
+    assert "lqr" in proc.stdout and "builtin" in proc.stdout and "ok" in proc.stdout
+    assert "figure_eight" in proc.stdout and "paper" in proc.stdout
+
+
+BAD = [
+    ('lane_half_width = 0.2', 'lane_half_widht = 0.2', "lane_half_widht"),
+    ('lane_half_width = 0.2', 'lane_half_width = "wide"', "lane_half_width"),
+    ('lane_half_width = 0.2', 'lane_half_width = -0.2', "lane_half_width"),
+    ('lane_half_width = 0.2', 'lane_half_width = 0.0', "lane_half_width"),
+    ('dt = 0.001', 'dt = 0.0', "dt"),
+    ('horizon = 0.5', 'horizon = 0.5005', "horizon"),
+    ('x0 = [1.1, 0.2, 0.0]', 'x0 = [1.1, 0.2]', "x0"),
+    ('x0 = [1.1, 0.2, 0.0]', 'x0 = [1.6, 0.2, 0.0]', "x0"),
+    ('kind = "lqr"\n\n', 'kind = "lqrr"\n\n', "kind"),
+    ('kind = "ellipse"', 'kind = "elipse"', "reference"),
+    ('r1 = 1.3', 'r1 = nan', "r1"),
+    ('x0 = [1.1, 0.2, 0.0]', 'x0 = [1.1, inf, 0.0]', "x0"),
+    ('kind = "lqr"\n\n', 'kind = "lqr"\nQ = [[1, 0, 0], [0, -1, 0], [0, 0, 1]]\n\n', "Q"),
+    ('kind = "lqr"\n\n', 'kind = "lqr"\nR = [[1, 0], [0, 0]]\n\n', "R"),
+    ('seeds = [0, 1]', 'seeds = "many"', "seeds"),
+]
+
+
+@pytest.mark.parametrize("old, new, field", BAD, ids=[b[2] + str(i) for i, b in enumerate(BAD)])
+def test_bad_suite_exits_2_with_one_line_naming_file_field_and_value(tmp_path, old, new, field):
+    assert old in SUITE
+    path = tmp_path / "bad.toml"
+    path.write_text(SUITE.replace(old, new, 1))
+    proc = lanebench("run", path, "--out", tmp_path / "out")
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert str(path) in lines[0] and field in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_suite_name_and_missing_folder_exit_2(tmp_path):
+    proc = lanebench("run", "papr")
+    assert proc.returncode == 2 and "did you mean 'paper'" in proc.stderr
+    proc = lanebench("table", tmp_path / "nothing")
+    assert proc.returncode == 2 and "summary.csv" in proc.stderr
+
+
+def test_a_failing_controller_is_a_status_and_the_other_runs_go_on(tmp_path):
+    # a controller registered in-process that raises after 0.1 s, run serially beside the LQR rows
+    mod = tmp_path / "failing_plugin.py"
+    mod.write_text(
+        "from dataclasses import dataclass\n"
+        "from controllers import Controller, register\n"
+        "@register('explodes')\n"
+        "class Explodes(Controller):\n"
+        "    def update(self, t, x):\n"
+        "        if t > 0.1:\n"
+        "            raise RuntimeError('kaboom')\n"
+        "        return (1.0, 1.0)\n")
+    suite = tmp_path / "s.toml"
+    suite.write_text(SUITE + '\n[[controllers]]\nid = "explodes"\nkind = "explodes"\n')
+    code = ("import sys; sys.path.insert(0, %r); import failing_plugin; from compare.cli import main; "
+            "sys.exit(main(['run', %r, '--out', %r, '--jobs', '1']))") % (str(tmp_path), str(suite),
+                                                                          str(tmp_path / "out"))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader(open(tmp_path / "out" / "summary.csv")))
+    status = {(r["controller"], r["seed"]): r["status"] for r in rows}
+    assert status[("explodes", "0")] == "error" and status[("lqr", "1")] == "ok"
+    assert "kaboom" in proc.stderr
