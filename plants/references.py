@@ -19,13 +19,14 @@ from types import SimpleNamespace
 from typing import ClassVar
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from plants.errors import ConfigError, UnknownNameError, did_you_mean
 
 _SCALAR = SimpleNamespace(cos=math.cos, sin=math.sin)
 _ARRAY = SimpleNamespace(cos=np.cos, sin=np.sin)
 _TABLE_POINTS = 4096  # samples per period of the heading-branch table
-_GRID_POINTS = 512  # samples per period of the closest-point search grid (Newton refines within a cell)
+_GRID_POINTS = 2048  # samples per period of the closest-point search grid (Newton refines within a cell)
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class Reference(abc.ABC):
     """
 
     kind: ClassVar[str]
-    closed: ClassVar[bool] = True  # closed path: closest point searched over one period
+    closed: ClassVar[bool] = True  # a closed path; an open one overrides _search_grid
 
     @property
     @abc.abstractmethod
@@ -66,7 +67,7 @@ class Reference(abc.ABC):
         object.__setattr__(self, "_turns", round((heading[-1] - heading[0]) / (2 * math.pi)))
         grid_t = np.linspace(0.0, self.period, _GRID_POINTS + 1)[:-1]
         gx, gy, *_ = self._curve(grid_t, _ARRAY)
-        object.__setattr__(self, "_grid_xy", np.column_stack([gx, gy]))
+        object.__setattr__(self, "_grid_tree", cKDTree(np.column_stack([gx, gy])))
         object.__setattr__(self, "_grid_t", grid_t)
 
     def _validate(self) -> None:
@@ -146,43 +147,34 @@ class Reference(abc.ABC):
         return float(1.0 / kappa.max()) if kappa.max() > 0 else math.inf
 
     # --- closest point ---------------------------------------------------------------------
-    def _search_window(self, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(center, offsets) of the closest-point grid search for points with x = px."""
-        return np.zeros_like(px), self._grid_t
+    def _search_grid(self, P: np.ndarray) -> np.ndarray:
+        """Candidate path parameters for the closest points of P: one period, sampled densely."""
+        return self._grid_t
 
     def closest(self, p) -> np.ndarray:
         """Path parameter s* of the closest path point to each point p [m].
 
-        p has shape (2,) or (n, 2); returns a float or shape (n,). A dense grid over
-        one period (or the open path's window) picks the nearest sample; Newton on
-        t'(s) (c(s) - p) = 0, kept inside the neighbouring grid cells, refines it.
+        p has shape (2,) or (n, 2); returns a float or shape (n,). A k-d tree over a dense
+        sampling of the path finds the nearest sample; Newton on t'(s) (c(s) - p) = 0,
+        kept inside the neighbouring grid cells, refines it.
         """
         P = np.atleast_2d(np.asarray(p, dtype=float))
-        out = np.empty(len(P))
-        for lo in range(0, len(P), 1024):
-            out[lo:lo + 1024] = self._closest_block(P[lo:lo + 1024])
-        return out if np.ndim(p) == 2 else float(out[0])
-
-    def _closest_block(self, P: np.ndarray) -> np.ndarray:
-        center, offsets = self._search_window(P[:, 0])
-        if self.closed:
-            grid = self._grid_xy[None, :, :]
+        grid = self._search_grid(P)
+        if grid is self._grid_t:
+            tree = self._grid_tree
         else:
-            s_grid = center[:, None] + offsets[None, :]
-            x, y, *_ = self._curve(s_grid, _ARRAY)
-            grid = np.stack([x, y], axis=-1)
-        d2 = ((grid - P[:, None, :]) ** 2).sum(axis=-1)
-        s = center + offsets[d2.argmin(axis=1)]
-        step = offsets[1] - offsets[0]
+            gx, gy, *_ = self._curve(grid, _ARRAY)
+            tree = cKDTree(np.column_stack([gx, gy]))
+        s = grid[tree.query(P)[1]]
+        step = grid[1] - grid[0]
         lo, hi = s - step, s + step
-        for _ in range(8):
+        for _ in range(6):
             x, y, dx, dy, ddx, ddy = self._curve(s, _ARRAY)
             rx, ry = x - P[:, 0], y - P[:, 1]
             grad = dx * rx + dy * ry
             hess = dx * dx + dy * dy + ddx * rx + ddy * ry
-            newton = np.where(hess > 0, s - grad / np.where(hess > 0, hess, 1.0), s)
-            s = np.clip(newton, lo, hi)
-        return s
+            s = np.clip(np.where(hess > 0, s - grad / np.where(hess > 0, hess, 1.0), s), lo, hi)
+        return s if np.ndim(p) == 2 else float(s[0])
 
 
 @dataclass(frozen=True)
@@ -284,9 +276,10 @@ class Sine(Reference):
         s, c = m.sin(k * V * t), m.cos(k * V * t)
         return V * t, A * s, V, A * k * V * c, 0.0 * t, -A * (k * V) ** 2 * s
 
-    def _search_window(self, px):
-        # The path is a graph over x: the closest point lies within one wavelength of x = px.
-        return px / self.speed, np.linspace(-self.period, self.period, 2 * _GRID_POINTS + 1)
+    def _search_grid(self, P):
+        # The path is a graph over x: a closest point lies within one wavelength of x = p_x.
+        lo, hi = P[:, 0].min() / self.speed - self.period, P[:, 0].max() / self.speed + self.period
+        return np.linspace(lo, hi, int(np.ceil((hi - lo) / self.period * _GRID_POINTS)) + 1)
 
 
 REFERENCES: dict[str, type[Reference]] = {cls.kind: cls for cls in (Ellipse, Circle, FigureEight, Sine)}
