@@ -41,11 +41,13 @@ class Reference(abc.ABC):
 
     kind: ClassVar[str]
     closed: ClassVar[bool] = True  # a closed path; an open one overrides _search_grid
+    positive: ClassVar[tuple[str, ...]] = ()  # parameters that must be > 0
+    nonzero: ClassVar[tuple[str, ...]] = ()  # parameters that must be != 0
 
     @property
-    @abc.abstractmethod
     def period(self) -> float:
-        """Period [s] of the curve (closed) or of its heading (open)."""
+        """Period [s] of the curve (closed) or of its heading (open); 2 pi / |omega| by default."""
+        return 2.0 * math.pi / abs(self.omega)
 
     @abc.abstractmethod
     def _curve(self, t, m):
@@ -56,7 +58,12 @@ class Reference(abc.ABC):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ConfigError(f"reference.{f.name}", value, "must be a finite number")
-        self._validate()
+        for name in self.positive:
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
+        for name in self.nonzero:
+            if getattr(self, name) == 0:
+                raise ConfigError(f"reference.{name}", getattr(self, name), "must be non-zero")
         tau = np.linspace(0.0, self.period, _TABLE_POINTS + 1)
         x, y, dx, dy, _, _ = self._curve(tau, _ARRAY)
         speed = np.hypot(dx, dy)
@@ -69,9 +76,6 @@ class Reference(abc.ABC):
         gx, gy, *_ = self._curve(grid_t, _ARRAY)
         object.__setattr__(self, "_grid_tree", cKDTree(np.column_stack([gx, gy])))
         object.__setattr__(self, "_grid_t", grid_t)
-
-    def _validate(self) -> None:
-        """Parameter checks beyond finiteness; raise ConfigError."""
 
     def params(self) -> dict:
         """The parameters that rebuild this reference with ``make_reference``."""
@@ -185,15 +189,7 @@ class Ellipse(Reference):
     r1: float = 1.3
     r2: float = 1.0
     omega: float = 0.8
-
-    def _validate(self):
-        for name in ("r1", "r2", "omega"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
-
-    @property
-    def period(self) -> float:
-        return 2.0 * math.pi / self.omega
+    positive: ClassVar[tuple[str, ...]] = ("r1", "r2", "omega")
 
     def _curve(self, t, m):
         w = self.omega
@@ -208,17 +204,9 @@ class Circle(Reference):
 
     kind: ClassVar[str] = "circle"
     radius: float = 1.0
-    omega: float = 0.8
-
-    def _validate(self):
-        if self.radius <= 0:
-            raise ConfigError("reference.radius", self.radius, "must be positive")
-        if self.omega == 0:
-            raise ConfigError("reference.omega", self.omega, "must be non-zero")
-
-    @property
-    def period(self) -> float:
-        return 2.0 * math.pi / abs(self.omega)
+    omega: float = 0.8  # [rad/s]; negative runs clockwise
+    positive: ClassVar[tuple[str, ...]] = ("radius",)
+    nonzero: ClassVar[tuple[str, ...]] = ("omega",)
 
     def _curve(self, t, m):
         r, w = self.radius, self.omega
@@ -233,15 +221,7 @@ class FigureEight(Reference):
     kind: ClassVar[str] = "figure_eight"
     a: float = 1.5
     omega: float = 0.5
-
-    def _validate(self):
-        for name in ("a", "omega"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
-
-    @property
-    def period(self) -> float:
-        return 2.0 * math.pi / self.omega
+    positive: ClassVar[tuple[str, ...]] = ("a", "omega")
 
     def _curve(self, t, m):
         a, w = self.a, self.omega
@@ -260,11 +240,7 @@ class Sine(Reference):
     speed: float = 0.5
     amplitude: float = 0.3
     wavelength: float = 4.0
-
-    def _validate(self):
-        for name in ("speed", "wavelength"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
+    positive: ClassVar[tuple[str, ...]] = ("speed", "wavelength")
 
     @property
     def period(self) -> float:
