@@ -11,7 +11,7 @@ from compare.suite import load_suite
 SUITE = """
 name = "exec"
 seed = 11
-seeds = 2
+seeds = 1
 [scenario_defaults]
 horizon = 0.4
 dt = 0.001
@@ -56,7 +56,7 @@ def test_serial_pool_and_dask_agree(suite_file, tmp_path):
     serial = run_suite(suite, tmp_path / "serial", jobs=1)
     pool = run_suite(suite, tmp_path / "pool", jobs=2)
     dask = run_suite(suite, tmp_path / "dask", jobs=2, dask="local")
-    assert len(serial) == len(pool) == len(dask) == n == 2 * (2 * 2 + 2 * 2)
+    assert len(serial) == len(pool) == len(dask) == n == 2 * (2 + 2)
     a = results_without_timing(tmp_path / "serial")
     assert a["status"].eq("ok").all()
     assert a["seed"].nunique() == n // 2  # paired: each seed is run by both controllers

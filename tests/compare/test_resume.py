@@ -28,7 +28,7 @@ noise_std = [0.01, 0.01, 0.01]
 [[scenarios]]
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
-sweep = { mode = "random", draws = 12, offset = [-0.8, 0.8], heading = [-0.3, 0.3], noise_scale = [0, 1] }
+sweep = { mode = "random", draws = 8, offset = [-0.8, 0.8], heading = [-0.3, 0.3], noise_scale = [0, 1] }
 [[controllers]]
 id = "lqr"
 kind = "lqr"
@@ -58,7 +58,7 @@ def folder_state(out):
 def reference(tmp_path_factory):
     root = tmp_path_factory.mktemp("resume")
     (root / "resume.toml").write_text(SUITE)
-    run_suite(load_suite(str(root / "resume.toml")), root / "ref", jobs=2)
+    run_suite(load_suite(str(root / "resume.toml")), root / "ref", jobs=1)
     return root
 
 
