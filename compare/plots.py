@@ -186,7 +186,8 @@ def margin_figure(out: Path, summary: pd.DataFrame):
     if not scenarios:
         raise LanebenchError(f"{out}: no stored traces to plot")
     controllers_ = list(dict.fromkeys(k[1] for k in curves))
-    fig, axes = plt.subplots(len(scenarios), 1, figsize=(7, 2.8 * len(scenarios)), squeeze=False)
+    fig, axes = plt.subplots(len(scenarios), 1, figsize=(7, 2.8 * len(scenarios)), squeeze=False,
+                             layout="constrained")
     for ax, scenario in zip(axes[:, 0], scenarios):
         for i, controller in enumerate(controllers_):
             if (scenario, controller) not in curves:

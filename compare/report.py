@@ -75,14 +75,24 @@ def _provenance(out: Path) -> list[str]:
 
 def write_report(out: Path, baseline: str | None = None, dest: Path | None = None,
                  metrics=stats.STAT_METRICS, seed: int = stats.BOOTSTRAP_SEED) -> Path:
-    """Write DIR/report.md (or ``dest``) with figures under DIR/figures; return its path."""
+    """Write DIR/report.md (or ``dest``) with figures under DIR/figures; return its path.
+
+    Two tables (safety metrics with the violation rate; the other metrics), the paired comparison
+    against ``baseline`` (default: the first controller), the suite figures, provenance, commands.
+    """
     out = Path(out)
     dest = Path(dest) if dest else out / "report.md"
     summary = load_summary(out)
     controllers = list(dict.fromkeys(summary["controller"]))
     baseline = baseline or controllers[0]
     desc = stats.describe(summary, metrics, seed=seed)
-    cells, bold = stats.stats_table(desc, metrics)
+    safety = [m for m in metrics if m in stats.SAFETY_METRICS]
+
+    def table(group, violation=True):
+        cells, bold = stats.stats_table(desc, group, violation)
+        return render(cells, "md", bold)
+
+    others = [m for m in metrics if m not in stats.SAFETY_METRICS]
     pairs = stats.paired(summary, baseline, metrics) if len(controllers) > 1 else pd.DataFrame()
     figures = plots.plot_suite(out, summary, out / "figures")
     rel = lambda p: Path(os.path.relpath(Path(p).resolve(), dest.parent.resolve())).as_posix()  # noqa: E731
@@ -92,7 +102,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
              f"({stats.BOOTSTRAP_RESAMPLES} resamples, seed {seed}); violation rate with the Wilson interval. "
              "Bold: best value of the column within its scenario (lower is better except for min_margin). "
              "Timing metrics (compute_*) depend on the machine and its load.", "",
-             "## Statistics", "", render(cells, "md", bold)]
+             "## Safety", "", table(safety), "## Tracking, cost and resources", "", table(others, violation=False)]
     if len(pairs):
         lines += [f"## Paired comparison against `{baseline}`", "",
                   "Pairs matched by scenario and seed (the same initial condition, noise and disturbance); "

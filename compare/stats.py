@@ -20,13 +20,15 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
+from compare.tables import _cell
 from plants.errors import LanebenchError
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 20240  # default seed of the bootstrap resampling
-STAT_METRICS = ("time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper", "updates",
-                "compute_p50_ms")
+SAFETY_METRICS = ("time_outside", "max_excursion", "min_margin")
+PERFORMANCE_METRICS = ("rms_pos", "J_quad", "J_paper", "updates", "compute_p50_ms")
+STAT_METRICS = SAFETY_METRICS + PERFORMANCE_METRICS
 HIGHER_IS_BETTER = frozenset({"min_margin", "reduction_pct", "min_interevent", "median_interevent"})
 TIMING_METRICS = frozenset({"compute_p50_ms", "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s"})
 
@@ -43,10 +45,10 @@ def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTST
 
     ``resamples`` resamples of size n drawn with replacement by numpy's default generator seeded
     with ``seed``; the interval is the (1 - c)/2 and (1 + c)/2 percentiles of the resampled means.
-    NaN for an empty sample; a non-finite value in the sample makes the bounds non-finite.
+    NaN for an empty sample and for one with a non-finite value (its mean is inf or NaN: no interval).
     """
     x = np.asarray(values, dtype=float)
-    if x.size == 0:
+    if x.size == 0 or not np.isfinite(x).all():
         return math.nan, math.nan
     if x.size == 1 or np.all(x == x[0]):
         return float(x[0]), float(x[0])
@@ -55,8 +57,7 @@ def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTST
     block = max(1, 2_000_000 // x.size)  # bound the index matrix to ~16 MB
     for lo in range(0, resamples, block):
         n = min(block, resamples - lo)
-        with np.errstate(invalid="ignore"):
-            means[lo:lo + n] = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
+        means[lo:lo + n] = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
     alpha = 1.0 - confidence
     lo, hi = np.percentile(means, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     return float(lo), float(hi)
@@ -163,7 +164,8 @@ def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.Dat
             other = group.set_index("seed")
             common = other.index.intersection(base.index)
             for m in metrics:
-                d = numeric(other.loc[common, m]) - numeric(base.loc[common, m])
+                with np.errstate(invalid="ignore"):  # inf - inf: dropped below
+                    d = numeric(other.loc[common, m]) - numeric(base.loc[common, m])
                 d = d[np.isfinite(d)]
                 stat, p = wilcoxon(d)
                 rows.append({"scenario": scenario, "controller": controller, "metric": m, "pairs": int(d.size),
@@ -173,11 +175,7 @@ def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.Dat
 
 
 def _fmt(x: float) -> str:
-    if isinstance(x, float) and math.isnan(x):
-        return "–"
-    if isinstance(x, float) and math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return f"{x:.4g}"
+    return _cell(float(x))
 
 
 def _best(values: pd.Series, higher: bool) -> pd.Series:
@@ -189,18 +187,20 @@ def _best(values: pd.Series, higher: bool) -> pd.Series:
     return v == target
 
 
-def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS) -> tuple[pd.DataFrame, pd.DataFrame]:
+def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS, violation: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The describe() frame as a table of text cells and the mask of best cells per column and scenario.
 
-    Columns: scenario, controller, n (runs each cell summarises), violation rate [Wilson 95 %],
-    then per metric its mean [bootstrap 95 % CI] and median.
+    Columns: scenario, controller, n (runs each cell summarises), violation rate [Wilson 95 %]
+    (if ``violation``), then per metric its mean [bootstrap 95 % CI] and median.
     """
     cells = pd.DataFrame({"scenario": desc["scenario"], "controller": desc["controller"], "n": desc["n"]})
     bold = pd.DataFrame(False, index=desc.index, columns=["scenario", "controller", "n"])
-    cells["violation rate [95% CI]"] = [f"{_fmt(r)} [{_fmt(lo)}, {_fmt(hi)}]" for r, lo, hi in
-                                        zip(desc["violation_rate"], desc["violation_lo"], desc["violation_hi"])]
     groups = desc.groupby("scenario", sort=False).groups
-    columns = [("violation rate [95% CI]", "violation_rate", False)]
+    columns = []
+    if violation:
+        cells["violation rate [95% CI]"] = [f"{_fmt(r)} [{_fmt(lo)}, {_fmt(hi)}]" for r, lo, hi in
+                                            zip(desc["violation_rate"], desc["violation_lo"], desc["violation_hi"])]
+        columns.append(("violation rate [95% CI]", "violation_rate", False))
     for m in metrics:
         mean_col, med_col = f"{m} mean [95% CI]", f"{m} median"
         cells[mean_col] = [f"{_fmt(v)} [{_fmt(lo)}, {_fmt(hi)}]" for v, lo, hi in

@@ -1,0 +1,66 @@
+"""lanebench report: one Markdown file whose command reproduces the results."""
+
+import shlex
+
+import pandas as pd
+
+from compare import cli
+from compare.stats import TIMING_METRICS
+
+SUITE = """
+name = "rep"
+seed = 1
+seeds = 1
+[scenario_defaults]
+horizon = 0.3
+dt = 0.001
+lane_half_width = 0.2
+limits = { v_max = 6.04, w_max = 6.04 }
+[[scenarios]]
+id = "ellipse"
+reference = { kind = "ellipse" }
+sweep = { offset = [-0.5, 0.0, 0.5] }
+[[controllers]]
+id = "lqr"
+kind = "lqr"
+[[controllers]]
+id = "lqr_20hz"
+kind = "lqr"
+trigger = { kind = "periodic", rate_hz = 20 }
+"""
+
+
+def test_report_has_tables_figures_provenance_and_a_working_command(tmp_path, capsys):
+    suite = tmp_path / "rep.toml"
+    suite.write_text(SUITE)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(suite), "--out", str(out), "--jobs", "1"]) == 0
+    assert cli.main(["report", str(out), "--baseline", "lqr"]) == 0
+    text = (out / "report.md").read_text()
+    for heading in ("## Safety", "## Tracking, cost and resources", "## Paired comparison against `lqr`",
+                    "## Figures", "## Provenance", "## Reproduce"):
+        assert heading in text
+    assert "| ellipse | lqr | 3 |" in text  # n = 3 runs summarised per cell
+    for fig in ("figures/margin.png", "figures/pareto.png", "figures/margin.pdf"):
+        assert fig in text and (out / fig).is_file()
+    assert "runs: 6 (ok: 6)" in text
+    command = text.split("```sh\n")[1].splitlines()[0]
+    argv = shlex.split(command)
+    assert argv[:2] == ["lanebench", "run"]
+    argv[argv.index("--out") + 1] = str(tmp_path / "again")
+    capsys.readouterr()
+    assert cli.main(argv[1:]) == 0
+    cols = lambda d: pd.read_csv(d / "summary.csv").drop(columns=sorted(TIMING_METRICS))  # noqa: E731
+    pd.testing.assert_frame_equal(cols(out), cols(tmp_path / "again"))
+
+
+def test_table_stats_latex_marks_best(tmp_path, capsys):
+    suite = tmp_path / "rep.toml"
+    suite.write_text(SUITE)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(suite), "--out", str(out), "--jobs", "1"]) == 0
+    capsys.readouterr()
+    assert cli.main(["table", str(out), "--stats", "--format", "latex", "--metrics", "updates"]) == 0
+    tex = capsys.readouterr().out
+    # lqr_20hz updates 6 times in 0.3 s (at 0, 0.05, ..., 0.25 s), lqr every step (300): the fewer wins
+    assert r"\textbf{6 [6, 6]}" in tex and r"300 [300, 300]" in tex
