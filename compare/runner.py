@@ -11,6 +11,7 @@ import importlib.util
 import multiprocessing
 import os
 import signal
+import threading
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -124,8 +125,8 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     fresh: delete the selected runs' earlier results first and rerun them.
     progress: called as progress(done, total) at the start and after each run.
     Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
-    finished ones (errored runs are rerun). KeyboardInterrupt cancels the queued runs, lets the
-    ones in flight finish and store themselves, and propagates.
+    finished ones (errored runs are rerun). KeyboardInterrupt cancels the queued runs and propagates;
+    in a process pool the runs in flight finish and are stored first, on Dask they are cancelled.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -176,6 +177,19 @@ def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], 
             pool.shutdown(wait=True, cancel_futures=True)
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while child processes start (an ignored signal stays ignored in children)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def dask_available() -> bool:
     return importlib.util.find_spec("distributed") is not None
 
@@ -191,8 +205,10 @@ def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, fi
     with contextlib.ExitStack() as stack:
         if address == "local":
             stack.enter_context(_single_threaded_children())
-            cluster = stack.enter_context(LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1,
-                                                       processes=True, dashboard_address=None))
+            with _sigint_ignored():  # inherited by the nanny and worker processes: Ctrl-C is ours to handle
+                cluster = LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+            stack.enter_context(cluster)
             client = stack.enter_context(Client(cluster))
         else:
             try:
