@@ -7,18 +7,11 @@ from compare import cli, runner
 from compare.runner import run_suite
 from compare.stats import TIMING_METRICS
 from compare.suite import load_suite
+from suite_text import suite_toml
 
-SUITE = """
-name = "exec"
-seed = 11
-seeds = 1
-[scenario_defaults]
-horizon = 0.4
-dt = 0.001
-lane_half_width = 0.2
-limits = { v_max = 6.04, w_max = 6.04 }
-noise_std = [0.01, 0.01, 0.01]
-disturbance = [0.1, 0.2]
+NOISY = "lane_half_width = 0.2\nnoise_std = [0.01, 0.01, 0.01]\ndisturbance = [0.1, 0.2]\n"
+
+SUITE = suite_toml("exec", """
 [[scenarios]]
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
@@ -27,14 +20,7 @@ sweep = { mode = "random", draws = 2, offset = [-0.8, 0.8], heading = [-0.3, 0.3
 id = "eight"
 reference = { kind = "figure_eight" }
 sweep = { offset = [-0.5, 0.5] }
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = { kind = "periodic", rate_hz = 20 }
-"""
+""", seed=11, horizon=0.4, defaults=NOISY)
 
 
 def results_without_timing(out):

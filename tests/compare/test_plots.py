@@ -10,27 +10,14 @@ from compare.runner import run_suite
 from compare.store import load_trace
 from compare.suite import build_scenario, load_suite
 from compare.tables import load_summary
+from suite_text import suite_toml
 
-SUITE = """
-name = "tiny"
-seeds = 2
-[scenario_defaults]
-horizon = 1.0
-dt = 0.002
-limits = { v_max = 6.04, w_max = 6.04 }
+SUITE = suite_toml("tiny", """
 [[scenarios]]
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
-lane_half_width = 0.2
 x0 = [1.1, 0.2, 0.0]
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = { kind = "periodic", rate_hz = 20 }
-"""
+""", seeds=2, horizon=1.0, dt=0.002)
 
 
 @pytest.fixture(scope="module")

@@ -6,28 +6,14 @@ import pandas as pd
 
 from compare import cli
 from compare.stats import TIMING_METRICS
+from suite_text import suite_toml
 
-SUITE = """
-name = "rep"
-seed = 1
-seeds = 1
-[scenario_defaults]
-horizon = 0.3
-dt = 0.001
-lane_half_width = 0.2
-limits = { v_max = 6.04, w_max = 6.04 }
+SUITE = suite_toml("rep", """
 [[scenarios]]
 id = "ellipse"
 reference = { kind = "ellipse" }
 sweep = { offset = [-0.5, 0.0, 0.5] }
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = { kind = "periodic", rate_hz = 20 }
-"""
+""", seed=1, horizon=0.3)
 
 
 def test_report_has_tables_figures_provenance_and_a_working_command(tmp_path, capsys):

@@ -14,29 +14,14 @@ from compare.runner import run_suite
 from compare.stats import TIMING_METRICS
 from compare.store import finished_ids, load_trace
 from compare.suite import load_suite
+from suite_text import suite_toml
 
-SUITE = """
-name = "resume"
-seed = 5
-seeds = 1
-[scenario_defaults]
-horizon = 0.3
-dt = 0.001
-lane_half_width = 0.2
-limits = { v_max = 6.04, w_max = 6.04 }
-noise_std = [0.01, 0.01, 0.01]
+SUITE = suite_toml("resume", """
 [[scenarios]]
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
 sweep = { mode = "random", draws = 8, offset = [-0.8, 0.8], heading = [-0.3, 0.3], noise_scale = [0, 1] }
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = { kind = "periodic", rate_hz = 20 }
-"""
+""", seed=5, horizon=0.3, defaults="lane_half_width = 0.2\nnoise_std = [0.01, 0.01, 0.01]\n")
 
 
 def comparable(record):

@@ -6,27 +6,10 @@ import numpy as np
 import pytest
 
 from compare.suite import SuiteError, load_suite, run_seed
+from suite_text import suite_toml
 
-BASE = """
-name = "sw"
-seed = {seed}
-seeds = {seeds}
-[scenario_defaults]
-horizon = 0.5
-dt = 0.001
-lane_half_width = 0.2
-limits = {{ v_max = 6.04, w_max = 6.04 }}
-noise_std = [0.01, 0.02, 0.03]
-disturbance = [0.1, 0.2]
-{scenarios}
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = {{ kind = "periodic", rate_hz = 20 }}
-"""
+DEFAULTS = "lane_half_width = 0.2\nnoise_std = [0.01, 0.02, 0.03]\ndisturbance = [0.1, 0.2]\n"
+
 RANDOM = """
 [[scenarios]]
 id = "rand"
@@ -43,7 +26,7 @@ sweep = { offset = [-0.5, 0.0, 0.5], lane_half_width = [0.15, 0.2], reference = 
 
 def write(tmp_path, scenarios, seed=3, seeds=2, name="s.toml"):
     path = tmp_path / name
-    path.write_text(BASE.format(seed=seed, seeds=seeds, scenarios=scenarios))
+    path.write_text(suite_toml("sw", scenarios, seed=seed, seeds=seeds, defaults=DEFAULTS))
     return load_suite(str(path))
 
 

@@ -1,0 +1,18 @@
+"""TOML text of the small suites the compare tests run: header, defaults, scenarios, two LQR rows."""
+
+CONTROLLERS = """
+[[controllers]]
+id = "lqr"
+kind = "lqr"
+[[controllers]]
+id = "lqr_20hz"
+kind = "lqr"
+trigger = { kind = "periodic", rate_hz = 20 }
+"""
+
+
+def suite_toml(name: str, scenarios: str, *, seed: int = 0, seeds: int = 1, horizon: float = 0.5, dt: float = 0.001,
+               defaults: str = "lane_half_width = 0.2\n") -> str:
+    """A suite with the paper's box, the given [scenario_defaults] extras and [[scenarios]] rows."""
+    return (f'name = "{name}"\nseed = {seed}\nseeds = {seeds}\n[scenario_defaults]\nhorizon = {horizon}\ndt = {dt}\n'
+            f"limits = {{ v_max = 6.04, w_max = 6.04 }}\n{defaults}{scenarios}{CONTROLLERS}")
