@@ -2,7 +2,8 @@
 
 Run: python bench/bench_scale.py [--full-only | --skip-full] [--jobs 2]
 Prints a small table. Efficiency = T(serial) / (2 T(2 workers)) on the same subset of runs,
-measured in the same process; RSS is the peak resident set (ru_maxrss) of a fresh process that
+measured in the same process; the CPU-time ratio (pool / serial) shows the pool's own overhead
+independently of other load on the machine (the load average is printed); RSS is the peak resident set (ru_maxrss) of a fresh process that
 runs n runs serially, so it counts every trace that process ever held.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -33,11 +35,15 @@ def variant(tmp: Path, draws: int, horizon: float | None = None) -> Path:
     return path
 
 
-def timed(suite_path: Path, out: Path, jobs: int) -> tuple[float, int]:
+def timed(suite_path: Path, out: Path, jobs: int) -> tuple[float, float, int]:
+    """(wall [s], CPU [s] of this process and its reaped children, runs)."""
     suite = load_suite(str(suite_path))
-    t0 = time.perf_counter()
+    def cpu():
+        me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+    c0, t0 = cpu(), time.perf_counter()
     records = run_suite(suite, out, jobs=jobs, fresh=True)
-    return time.perf_counter() - t0, len(records)
+    return time.perf_counter() - t0, cpu() - c0, len(records)
 
 
 RSS_CHILD = """
@@ -65,16 +71,16 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         if not args.skip_full:
-            wall, n = timed(ROBUSTNESS, tmp / "full", args.jobs)
+            wall, _, n = timed(ROBUSTNESS, tmp / "full", args.jobs)
             rows.append((f"robustness.toml, {args.jobs} workers", f"{n} runs", f"{wall:.1f} s",
                          f"{wall / n * args.jobs:.2f} s/run/worker"))
         if not args.full_only:
             sub = variant(tmp, 10)  # 40 runs of 20 s
-            t1, n = timed(sub, tmp / "serial", 1)
-            t2, _ = timed(sub, tmp / "pool", 2)
-            rows.append(("serial (in-process)", f"{n} runs", f"{t1:.1f} s", ""))
+            t1, c1, n = timed(sub, tmp / "serial", 1)
+            t2, c2, _ = timed(sub, tmp / "pool", 2)
+            rows.append(("serial (in-process)", f"{n} runs", f"{t1:.1f} s", f"CPU {c1:.1f} s"))
             rows.append(("2 workers (process pool)", f"{n} runs", f"{t2:.1f} s",
-                         f"efficiency {t1 / (2 * t2):.0%} of ideal"))
+                         f"efficiency {t1 / (2 * t2):.0%} of ideal; CPU {c2:.1f} s ({c2 / c1:.2f}x serial)"))
             for draws in (10, 40, 160):
                 path = variant(tmp, draws, horizon=5.0)
                 rss = peak_rss_mb(path, tmp / f"rss{draws}")

@@ -13,6 +13,7 @@ import os
 import signal
 import threading
 import traceback
+import warnings
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable
@@ -149,6 +150,11 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     if dask is not None:
         _run_dask(todo, out, dask, jobs, finished)
     elif todo and max(1, min(jobs or os.cpu_count() or 1, len(todo))) == 1:
+        import compare
+        if not compare.BLAS_SINGLE_THREADED:
+            warnings.warn("numpy was imported before compare with multi-threaded BLAS: serial results may differ "
+                          "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
+                          stacklevel=2)
         for spec in todo:
             execute(spec, out)
             finished()
