@@ -1,7 +1,8 @@
 """Benchmark at scale: robustness.toml wall time, parallel efficiency (2 workers vs 1), memory vs runs.
 
 Run: python bench/bench_scale.py [--full-only | --skip-full] [--jobs 2]
-Prints a small table. Efficiency = T(serial) / (2 T(2 workers)) on the same subset of runs,
+Prints a small table. Efficiency = T(serial) / (2 T(2 workers)) on the same subset of runs (fastest of --repeat, after a
+warm-up pool),
 measured in the same process; the CPU-time ratio (pool / serial) shows the pool's own overhead
 independently of other load on the machine (the load average is printed); RSS is the peak resident set (ru_maxrss) of a fresh process that
 runs n runs serially, so it counts every trace that process ever held.
@@ -66,6 +67,8 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--skip-full", action="store_true", help="skip the full robustness.toml run")
     ap.add_argument("--full-only", action="store_true")
+    ap.add_argument("--draws", type=int, default=20, help="draws per reference of the efficiency subset")
+    ap.add_argument("--repeat", type=int, default=2, help="repetitions of each timing (the fastest is kept)")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -75,9 +78,10 @@ def main() -> None:
             rows.append((f"robustness.toml, {args.jobs} workers", f"{n} runs", f"{wall:.1f} s",
                          f"{wall / n * args.jobs:.2f} s/run/worker"))
         if not args.full_only:
-            sub = variant(tmp, 10)  # 40 runs of 20 s
-            t1, c1, n = timed(sub, tmp / "serial", 1)
-            t2, c2, _ = timed(sub, tmp / "pool", 2)
+            timed(variant(tmp, 1), tmp / "warmup", 2)  # a cold first pool pays for disk reads of every import
+            sub = variant(tmp, args.draws)  # 4 x draws runs of 20 s
+            t1, c1, n = min(timed(sub, tmp / "serial", 1) for _ in range(args.repeat))
+            t2, c2, _ = min(timed(sub, tmp / "pool", 2) for _ in range(args.repeat))
             rows.append(("serial (in-process)", f"{n} runs", f"{t1:.1f} s", f"CPU {c1:.1f} s"))
             rows.append(("2 workers (process pool)", f"{n} runs", f"{t2:.1f} s",
                          f"efficiency {t1 / (2 * t2):.0%} of ideal; CPU {c2:.1f} s ({c2 / c1:.2f}x serial)"))
