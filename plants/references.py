@@ -71,6 +71,7 @@ class Reference(abc.ABC):
             raise ConfigError(f"reference ({self.kind})", self.params(), "the reference stops: v_d = 0 somewhere")
         heading = np.unwrap(np.arctan2(dy, dx))
         object.__setattr__(self, "_heading_table", heading.tolist())
+        object.__setattr__(self, "_heading_grid", (tau, heading))
         object.__setattr__(self, "_turns", round((heading[-1] - heading[0]) / (2 * math.pi)))
         grid_t = np.linspace(0.0, self.period, _GRID_POINTS + 1)[:-1]
         gx, gy, *_ = self._curve(grid_t, _ARRAY)
@@ -123,7 +124,7 @@ class Reference(abc.ABC):
         x, y, dx, dy, _, _ = self._curve(t, _ARRAY)
         raw = np.arctan2(dy, dx)
         n, phase = np.divmod(t, self.period)
-        guide = np.interp(phase, np.linspace(0.0, self.period, _TABLE_POINTS + 1), self._heading_table)
+        guide = np.interp(phase, *self._heading_grid)
         guide = guide + 2.0 * np.pi * self._turns * n
         return np.column_stack([x, y, raw + 2.0 * np.pi * np.round((guide - raw) / (2.0 * np.pi))])
 
