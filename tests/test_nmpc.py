@@ -1,0 +1,194 @@
+"""NMPC tracker: discretisation, optimality at zero error, agreement with a tight IPOPT solve,
+the terminal Riccati weight, heading branches and the failure paths."""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.linalg
+
+from compare.simulate import simulate
+from controllers import make
+from controllers.base import Problem
+from controllers.lqr import error_model
+from controllers.nmpc import NMPC, discrete_model, shift_maps, transcribe
+from plants import Circle, Ellipse, Limits, Scenario, Unicycle
+from plants.errors import ConfigError
+
+PAPER = Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.04, 6.04))
+
+
+def ready(scenario=PAPER, **params) -> NMPC:
+    c = make("nmpc", **params)
+    c.reset(Problem.from_scenario(scenario), seed=0)
+    return c
+
+
+@pytest.mark.parametrize("M", [1, 3])
+def test_discrete_model_matches_plant_rk4(M):
+    delta = 0.05
+    F = discrete_model(delta, M)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        x = rng.uniform(-3, 3, 3)
+        u = rng.uniform(-6, 6, 2)
+        z = tuple(x)
+        for _ in range(M):
+            z = Unicycle.step(*z, *u, delta / M)
+        np.testing.assert_allclose(np.array(F(x, u)).ravel(), z, rtol=0, atol=1e-12)
+
+
+def test_shift_maps_by_hand():
+    ocp = transcribe(3, 0.1, 1, np.eye(3), np.eye(2), [-1, -1], [1, 1], "soft", 0.1)
+    # w = x0 u0 s0 | x1 u1 s1 | x2 u2 s2 | x3 s3;  g = gap0 init lane0 | gap1 lane1 | gap2 lane2 | lane3
+    iw, ig = shift_maps(ocp, 1)
+    assert iw.tolist() == [6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 15, 16, 21, 18, 19, 20, 21]
+    assert ig.tolist() == [8, 9, 10, 0, 1, 2, 11, 12, 13, 14, 15, 16, 17, 13, 14, 15, 18, 19, 18, 19]
+    iw, ig = shift_maps(ocp, 2)
+    assert iw.tolist() == [12, 13, 14, 15, 16, 17, 18, 19, 20, 15, 16, 21, 18, 19, 20, 15, 16, 21, 18, 19, 20, 21]
+    assert ig.tolist() == [13, 14, 15, 8, 9, 10, 16, 17, 13, 14, 15, 18, 19, 13, 14, 15, 18, 19, 18, 19]
+    assert [m.tolist() for m in shift_maps(ocp, 0)] == [list(range(22)), list(range(20))]
+
+
+def test_terminal_weight_is_the_care_solution_at_the_knots():
+    c = ready(knots=16)
+    ref = PAPER.reference
+    for i in (0, 5, 11):
+        t = i * ref.period / 16
+        A, B = error_model(*ref.feedforward(t))
+        S = scipy.linalg.solve_continuous_are(A, B, np.eye(3), np.eye(2))
+        p6 = c.terminal_weight_at(t)
+        np.testing.assert_allclose(p6, [S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]], rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("solver", ["sqp", "ipopt", "fatrop"])
+@pytest.mark.parametrize("lane", ["off", "soft"])
+def test_zero_error_on_a_circle_gives_the_feedforward(solver, lane):
+    circle = Circle(radius=1.0, omega=0.8)
+    sc = Scenario(circle, 0.2, circle.state(0.0), Limits.symmetric(3.0, 3.0))
+    c = ready(sc, solver=solver, lane=lane, tol=1e-9)
+    t = 0.7
+    u = c.update(t, circle.state(t))
+    assert c.diagnostics()["failures"] == 0
+    np.testing.assert_allclose(u, (0.8, 0.8), atol=1e-6)  # u_ss = (r omega, omega)
+
+
+def _tight_ipopt_first_control(c: NMPC, t, x) -> np.ndarray:
+    """Solve the same transcription cold with IPOPT at tol 1e-10 (independent of warm starts)."""
+    solver = ca.nlpsol("ref", "ipopt", c._ocp.nlp, {"print_time": False,
+                                                     "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10}})
+    p = c.parameters(t, x).copy()
+    x0, _, _ = c._cold_start(p)
+    res = solver(x0=x0, p=p, lbx=c._ocp.lbx, ubx=c._ocp.ubx, lbg=c._ocp.lbg, ubg=c._ocp.ubg)
+    assert solver.stats()["success"]
+    return np.array(res["x"]).ravel()[3:5]
+
+
+# every solver configuration that can be the default; IPOPT needs tol 1e-8 to meet 1e-4 on the soft lane
+SOLVERS = [dict(solver="sqp"), dict(solver="sqp", hessian="gauss_newton"), dict(solver="fatrop"),
+           dict(solver="ipopt", tol=1e-8)]
+
+
+@pytest.mark.parametrize("params", SOLVERS, ids=lambda p: "-".join(map(str, p.values())))
+@pytest.mark.parametrize("lane", ["off", "soft"])
+def test_first_control_agrees_with_tight_ipopt(params, lane):
+    c = ready(lane=lane, **params)
+    rng = np.random.default_rng(3)
+    for t, x in [(0.0, PAPER.x0), (3.1, None), (7.9, None)]:
+        if x is None:
+            xd, yd, thd = PAPER.reference.state(t)
+            x = (xd + rng.uniform(-0.1, 0.1), yd + rng.uniform(-0.1, 0.1), thd + rng.uniform(-0.5, 0.5))
+        u = c.update(t, x)
+        np.testing.assert_allclose(u, _tight_ipopt_first_control(c, t, x), atol=1e-4)
+    assert c.diagnostics()["failures"] == 0
+
+
+def test_heading_branch_of_the_plant_is_used():
+    a, b = ready(), ready()
+    t = 2 * PAPER.reference.period + 1.3  # reference heading is about 4 pi + ...: the plant may be on any branch
+    xd, yd, thd = PAPER.reference.state(t)
+    x = (xd + 0.05, yd - 0.03, thd + 0.2)
+    u = a.update(t, x)
+    u_shift = b.update(t, (x[0], x[1], x[2] - 6 * math.pi))
+    np.testing.assert_allclose(u, u_shift, atol=1e-7)
+    assert abs(b._p[5] - (thd - 6 * math.pi)) < 1e-9  # theta_d(t) in the parameters sits on the plant's branch
+
+
+def test_paper_closed_loop_with_soft_lane_stays_in_lane():
+    sc = Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.04, 6.04), horizon=4.0)
+    trace = simulate(make("nmpc", lane="soft"), sc, seed=0)
+    assert trace.status == "ok"
+    assert trace.diagnostics["failures"] == 0 and trace.diagnostics["solves"] == 80  # 20 Hz over 4 s
+    d = sc.lane.offsets(trace.x, trace.t, "geometric")
+    assert np.abs(d).max() < 0.2
+
+
+@pytest.mark.parametrize("fallback", ["brake", "feedforward"])
+def test_max_iter_one_falls_back_every_time_and_counts(fallback):
+    sc = Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.04, 6.04), horizon=0.5)
+    trace = simulate(make("nmpc", solver="ipopt", max_iter=1, fallback=fallback), sc, seed=0)
+    assert trace.status == "ok"
+    diag = trace.diagnostics
+    assert diag["solves"] == 10 and diag["failures"] == 10 and diag["fallbacks"] == 10
+    assert diag["status.Maximum_Iterations_Exceeded"] == 10
+    times = trace.t[:-1][trace.updated]
+    expected = (np.zeros((10, 2)) if fallback == "brake" else sc.reference.feedforwards(times))
+    np.testing.assert_allclose(trace.u_cmd[trace.updated], expected, atol=1e-12)
+
+
+def test_nan_parameter_uses_the_shifted_plan_then_the_fallback():
+    c = ready(N=5)
+    x = PAPER.x0
+    c.update(0.0, x)
+    plan = c._plan[1].copy()
+    nan = (math.nan, x[1], x[2])
+    for k in range(1, 5):
+        np.testing.assert_array_equal(c.update(0.05 * k, nan), plan[k])
+    np.testing.assert_allclose(c.update(0.25, nan), PAPER.reference.feedforward(0.25))
+    diag = c.diagnostics()
+    assert diag["status.nan_parameter"] == 5 and diag["plan_steps"] == 4 and diag["fallbacks"] == 1
+    xd, yd, thd = PAPER.reference.state(0.3)
+    c.update(0.3, (xd, yd, thd))  # recovers from a cold start
+    assert c.diagnostics()["status.Solve_Succeeded"] == 2
+
+
+@pytest.mark.parametrize("solver", ["sqp", "ipopt", "fatrop"])
+def test_infeasible_hard_lane_is_a_counted_failure(solver):
+    circle = Circle(radius=1.0, omega=0.3)
+    x0 = (1.19, 0.0, math.pi / 2)  # 0.19 m outside the centreline, heading along it
+    sc = Scenario(circle, 0.2, x0, Limits.symmetric(0.5, 0.5), horizon=0.3)
+    # |e_lat| <= 0.05 on x_1 needs 0.14 m of lateral motion in 0.05 s at |v| <= 0.5 m/s: infeasible
+    trace = simulate(make("nmpc", solver=solver, lane="hard", lane_margin=0.15, fallback="brake"), sc, seed=0)
+    assert trace.status == "ok"
+    diag = trace.diagnostics
+    assert diag["failures"] == diag["solves"] == 6 and diag["fallbacks"] == 6
+    assert not any(key.startswith("status.Solve_Succeeded") for key in diag)
+    np.testing.assert_array_equal(trace.u_cmd[0], (0.0, 0.0))
+
+
+def test_soft_lane_absorbs_the_infeasible_case_with_slack():
+    circle = Circle(radius=1.0, omega=0.3)
+    sc = Scenario(circle, 0.2, (1.19, 0.0, math.pi / 2), Limits.symmetric(0.5, 0.5), horizon=0.3)
+    c = ready(sc, solver="ipopt", lane="soft", lane_margin=0.15)
+    c.update(0.0, sc.x0)
+    assert c.diagnostics()["failures"] == 0
+    # x_1 can close at most 0.025 m of the 0.14 m excess: the slack on x_1 is at least 0.115 m
+    assert c.diagnostics()["slack_max"] > 0.115
+
+
+def test_bad_config_is_rejected_by_name():
+    with pytest.raises(ConfigError, match="solver"):
+        make("nmpc", solver="snopt")
+    with pytest.raises(ConfigError, match="horizn"):
+        make("nmpc", horizn=3)
+    with pytest.raises(ConfigError, match="delta"):
+        make("nmpc", delta=0.0)
+    with pytest.raises(ConfigError, match="lane_margin"):
+        ready(lane="soft", lane_margin=0.2)
+
+
+def test_default_trigger_is_periodic_at_one_over_delta():
+    assert make("nmpc").trigger.spec() == {"kind": "periodic", "rate_hz": 20.0}
+    assert make("nmpc", delta=0.1).trigger.spec() == {"kind": "periodic", "rate_hz": 10.0}
+    assert make("nmpc", trigger={"kind": "every_step"}).trigger.spec() == {"kind": "every_step"}
