@@ -41,7 +41,7 @@ import warnings
 from collections import Counter
 from dataclasses import dataclass
 from time import perf_counter
-from typing import Literal
+from typing import Literal, Optional
 
 import casadi as ca
 import control
@@ -240,7 +240,8 @@ class NMPC(Controller):
     class Config:
         """N: intervals; delta: interval [s]; substeps: RK4 steps per interval (M); Q, R: weights (3x3 PSD,
         2x2 PD); lane: off | soft (L1 slack) | hard; lane_margin: tightening of r_hw [m];
-        slack_weight: rho [1/m]; solver: sqp | ipopt | fatrop; hessian: exact | gauss_newton;
+        slack_weight: rho [1/m]; solver: sqp | ipopt | fatrop; hessian: exact | gauss_newton, None = the
+        solver's default (sqp: gauss_newton, ipopt and fatrop: exact);
         max_iter, tol: solver limits;
         fallback: brake | feedforward once the last plan is used up; knots: P_N schedule points per period."""
 
@@ -253,7 +254,7 @@ class NMPC(Controller):
         lane_margin: float = 0.02
         slack_weight: float = 1000.0
         solver: Literal["sqp", "ipopt", "fatrop"] = "sqp"
-        hessian: Literal["exact", "gauss_newton"] = "exact"
+        hessian: Optional[Literal["exact", "gauss_newton"]] = None
         max_iter: int = 50
         tol: float = 1e-6
         fallback: Literal["brake", "feedforward"] = "feedforward"
@@ -271,7 +272,7 @@ class NMPC(Controller):
             for name in ("delta", "slack_weight", "tol"):
                 if getattr(self, name) <= 0:
                     raise ConfigError(name, getattr(self, name), "must be positive")
-            if self.solver == "fatrop" and self.hessian != "exact":
+            if self.solver == "fatrop" and self.hessian == "gauss_newton":
                 raise ConfigError("hessian", self.hessian, "fatrop takes the exact Hessian only")
             if self.lane_margin < 0:
                 raise ConfigError("lane_margin", self.lane_margin, "must be non-negative [m]")
@@ -291,7 +292,8 @@ class NMPC(Controller):
         lim = problem.limits
         self._ocp = ocp = transcribe(cfg.N, cfg.delta, cfg.substeps, cfg.Q, cfg.R, lim.lower, lim.upper,
                                      cfg.lane, bound, cfg.slack_weight)
-        self._solver = make_solver(ocp, cfg.solver, cfg.max_iter, cfg.tol, cfg.hessian)
+        hessian = cfg.hessian or ("gauss_newton" if cfg.solver == "sqp" else "exact")
+        self._solver = make_solver(ocp, cfg.solver, cfg.max_iter, cfg.tol, hessian)
         self._args = {"lbx": ca.DM(ocp.lbx), "ubx": ca.DM(ocp.ubx), "lbg": ca.DM(ocp.lbg), "ubg": ca.DM(ocp.ubg)}
         self._shifts: dict[int, ca.Function] = {}
         self._terminal_schedule(problem.reference)
@@ -306,6 +308,7 @@ class NMPC(Controller):
         self._counts = dict.fromkeys(("solves", "failures", "plan_steps", "fallbacks", "deadline_misses",
                                       "iterations"), 0)
         self._slack_max = 0.0
+        self._solve_times: list[float] = []
 
     def _terminal_schedule(self, ref) -> None:
         """P_N at ``knots`` points of one reference period (continuous-time Riccati, python-control)."""
@@ -406,6 +409,7 @@ class NMPC(Controller):
         c = self._counts
         c["solves"] += 1
         c["deadline_misses"] += elapsed > self.config.delta
+        self._solve_times.append(elapsed)
         self._status[status] += 1
         if plan is not None:
             self._plan = (t, plan)
@@ -426,6 +430,9 @@ class NMPC(Controller):
         c = self._counts
         out = {key: float(value) for key, value in c.items() if key != "iterations"}
         out["iterations_mean"] = c["iterations"] / c["solves"] if c["solves"] else math.nan
+        times = np.array(self._solve_times) * 1e3
+        out["solve_ms_p50"] = float(np.median(times)) if len(times) else math.nan
+        out["solve_ms_max"] = float(times.max()) if len(times) else math.nan
         if self.config.lane == "soft":
             out["slack_max"] = self._slack_max
         out.update({f"status.{key}": float(n) for key, n in self._status.items()})

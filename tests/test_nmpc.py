@@ -86,7 +86,7 @@ def _tight_ipopt_first_control(c: NMPC, t, x) -> np.ndarray:
 
 
 # every solver configuration that can be the default; IPOPT needs tol 1e-8 to meet 1e-4 on the soft lane
-SOLVERS = [dict(solver="sqp"), dict(solver="sqp", hessian="gauss_newton"), dict(solver="fatrop"),
+SOLVERS = [dict(solver="sqp"), dict(solver="sqp", hessian="exact"), dict(solver="fatrop"),
            dict(solver="ipopt", tol=1e-8)]
 
 
@@ -184,6 +184,8 @@ def test_bad_config_is_rejected_by_name():
         make("nmpc", horizn=3)
     with pytest.raises(ConfigError, match="delta"):
         make("nmpc", delta=0.0)
+    with pytest.raises(ConfigError, match="hessian"):
+        make("nmpc", solver="fatrop", hessian="gauss_newton")
     with pytest.raises(ConfigError, match="lane_margin"):
         ready(lane="soft", lane_margin=0.2)
 
