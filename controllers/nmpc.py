@@ -5,7 +5,7 @@ Optimal control problem solved at each update time t (N intervals of length Delt
   min  Delta sum_k<N [e_k' Q e_k + (u_k - u_ss,k)' R (u_k - u_ss,k)] + e_N' P_N e_N + rho sum_k<=N s_k
   s.t. x_0 = x(t),  x_{k+1} = F(x_k, u_k)                         (RK4, M substeps of Delta / M)
        u_min <= u_k <= u_max                                        (eq. 13)
-       |e_lat(x_k, k)| <= r_hw - margin + s_k, s_k >= 0, k = 1..N  (lane "soft"; s_k = 0 if "hard")
+       |e_lat(x_k, k)| <= r_hw - margin + s_k, s_k >= 0, k = 1..N  (lane "soft"; "hard": s_k = 0)
 
 - e_k = (R(th_d,k)'(p_k - p_d,k), 2 sin((th_k - th_d,k) / 2)): the reference-frame error of lqr.py with the
   heading entry in a smooth wrapped form, so that Q_33 e_3^2 = Q_33 2 (1 - cos e_th) and e_3 = e_th + O(e_th^3).
@@ -30,8 +30,16 @@ when the parameter vector is not finite (status ``nan_parameter``, not sent to t
 solver raises (``exception``) or returns a non-finite point (``nonfinite_solution``). Then the last
 successful plan is applied at its index floor((t - t_plan) / Delta) while that is below N, and after
 that the fallback (``brake``: the input box's point nearest (0, 0); ``feedforward``: u_ss(t)); the warm
-start is reset to the reference (u = u_ss, zero multipliers). A solve longer than Delta [s] wall time
-counts as a deadline miss.
+start is reset to the reference (u = u_ss, zero multipliers). A solver call longer than Delta [s] wall
+time counts as a deadline miss. ``diagnostics()`` has the counts (solves, failures, plan_steps,
+fallbacks, deadline_misses), ``status.<return_status>`` counts, the mean iterations, the solver call's
+p50 and max [ms] and, for a soft lane, the largest slack on a predicted state [m].
+
+Solvers: ``sqp`` = sqpmethod with qrqp, by default with a Gauss-Newton Hessian (the cost's squares
+only: positive semidefinite, so qrqp never sees an indefinite QP; with the exact Hessian large lane
+multipliers made sqpmethod diverge from cold starts); ``ipopt``; ``fatrop`` (exact Hessian, stage
+structure detected automatically from the variable and constraint order). bench/bench_nmpc.py measures
+them: sqp is the fastest that meets the 1e-4 accuracy test, hence the default.
 """
 
 from __future__ import annotations
@@ -48,7 +56,7 @@ import control
 import numpy as np
 
 from controllers.base import Controller, Problem
-from controllers.lqr import check_weights, error_model
+from controllers.lqr import LQR, error_model
 from controllers.registry import register
 from controllers.triggers import make_trigger
 from plants.errors import ConfigError
@@ -261,11 +269,7 @@ class NMPC(Controller):
         knots: int = 64
 
         def __post_init__(self):
-            try:
-                Q, R = np.array(self.Q, dtype=float), np.array(self.R, dtype=float)
-            except ValueError:
-                raise ConfigError("Q", self.Q, "Q and R must be square matrices (lists of rows)") from None
-            check_weights(Q, R)
+            LQR.Config(Q=self.Q, R=self.R)  # the weights are checked exactly as the LQR's are
             for name, least in (("N", 1), ("substeps", 1), ("max_iter", 1), ("knots", 2)):
                 if getattr(self, name) < least:
                     raise ConfigError(name, getattr(self, name), f"must be at least {least}")
@@ -302,8 +306,8 @@ class NMPC(Controller):
         self._u_index = ocp.where("u").ravel()
         self._s_index = ocp.where("s")[1:].ravel() if cfg.lane == "soft" else None  # predicted states only
         self._brake = lim.clip(0.0, 0.0)
-        self._plan = None  # (t_plan [s], [(v, w)] * N) of the last successful solve
-        self._warm = None
+        self._plan = None  # (t_plan [s], (N, 2) inputs) of the last successful solve
+        self._warm = None  # (t [s], (w, lam_x, lam_g) as DM) of the last successful solve
         self._status: Counter = Counter()
         self._counts = dict.fromkeys(("solves", "failures", "plan_steps", "fallbacks", "deadline_misses",
                                       "iterations"), 0)
@@ -409,7 +413,8 @@ class NMPC(Controller):
         c = self._counts
         c["solves"] += 1
         c["deadline_misses"] += elapsed > self.config.delta
-        self._solve_times.append(elapsed)
+        if status != "nan_parameter":
+            self._solve_times.append(elapsed)
         self._status[status] += 1
         if plan is not None:
             self._plan = (t, plan)
