@@ -20,6 +20,7 @@ ENTRY_POINT_GROUP = "lanebench.controllers"
 
 _BUILTINS = {
     "lqr": "controllers.lqr:LQR",
+    "et_adp": "controllers.et_adp:EtADP",
 }
 _REGISTERED: dict[str, type] = {}
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")

@@ -1,0 +1,489 @@
+"""Event-triggered ADP with the lane-keeping barrier (the paper's controller, eqs. 4-36).
+
+Augmented state z = [e; zeta_d] with e = zeta - zeta_d (heading wrapped to (-pi, pi]) and
+G(z) = [g(zeta); 0] (eqs. 4-6, 10). The value is V = W'Phi(e) + B_bound(z) (eqs. 28-30) with
+B_bound = k_p s / (h_cbf + c) and s = (1 + cos(pi h_cbf / r_hw)) / 2 (Sec. IV-C); the running
+cost is e'Qe + R_u(u_mm) + B(z) - alpha^2 |e_hat_u|^2 with B = k_p s / h_cbf (eqs. 16-17, 20).
+
+At an event t_k (eq. 36 checked at every step with ">="):
+  * Bellman residual of the closed interval (eqs. after 33):
+      delta_k = int_{t_{k-1}}^{t_k} r dt + W(t_k^-)' dPhi + dB_bound, the integral accumulated
+      step by step in ``advance`` (rectangle rule, the state at each step's start);
+  * critic jump (eq. 34): W(t_k^+) = W(t_k^-) - alpha_2 dPhi delta_k / (1 + dPhi'dPhi)^2;
+  * new held input (eq. 32): u_es = -ubar tanh(G'(z_es) gradV(z_es) / (2 ubar r)) + u_ss(t_k).
+Between events the critic flows (eq. 35) at the constant rate -alpha_1 dPhi delta_k / (1 + dPhi'dPhi)^2
+(delta_k is the residual of the last closed interval), so W(t) = W(t_k^+) + (t - t_k) Wdot is exact
+and is materialised only at events: the per-step cost is scalar arithmetic on precomputed
+gradient-coefficient lists, never a numpy call.
+
+Choices the paper leaves open are config fields (see ``EtADP.Config``).
+
+Bases (23 terms, each zero at e = 0): the same 23 monomials -- all 16 of degree 2 and 3, the 6
+squares of the degree-2 monomials, and a b c^2 -- of either the error rotated into the reference
+frame, (a, b, c) = (R(theta_d)' (p - p_d), e_theta) ("frame_poly"), or the world-frame error
+(a, b, c) = (e_x, e_y, e_theta) ("world_poly").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from operator import mul
+from typing import Literal, Optional
+
+import numpy as np
+
+from controllers.base import Controller, Problem
+from controllers.lqr import check_weights
+from controllers.registry import register
+from plants.errors import ConfigError
+
+_I3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_TAU = 2.0 * math.pi
+
+
+def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
+    """Exponents (p, q, r) of a^p b^q c^r with p + q + r = degree, in descending lexicographic order."""
+    return [(p, q, degree - p - q) for p in range(degree, -1, -1) for q in range(degree - p, -1, -1)]
+
+
+BASIS_EXPONENTS: tuple[tuple[int, int, int], ...] = tuple(
+    _monomial_exponents(2) + _monomial_exponents(3)
+    + [(2 * p, 2 * q, 2 * r) for p, q, r in _monomial_exponents(2)] + [(1, 1, 2)])
+"""The 23 exponents of Phi (l_N = 23 of Table I); none is constant or linear, so Phi(0) = 0, grad Phi(0) = 0."""
+
+GRAD_EXPONENTS: tuple[tuple[int, int, int], ...] = tuple(
+    _monomial_exponents(1) + _monomial_exponents(2) + _monomial_exponents(3))
+"""The 19 monomials of degree 1-3 that span every partial derivative of Phi (order of ``grad_monomials``)."""
+
+
+def grad_monomials(a: float, b: float, c: float) -> tuple[float, ...]:
+    """The monomials of GRAD_EXPONENTS at (a, b, c), written out: the per-step hot path."""
+    aa, ab, ac, bb, bc, cc = a * a, a * b, a * c, b * b, b * c, c * c
+    return (a, b, c, aa, ab, ac, bb, bc, cc,
+            aa * a, aa * b, aa * c, ab * b, ab * c, ac * c, bb * b, bb * c, bc * c, cc * c)
+
+
+def basis_values(a: float, b: float, c: float) -> list[float]:
+    """Phi(a, b, c): the 23 basis values."""
+    pa, pb, pc = [1.0, a, a * a, a * a * a, a * a * a * a], [1.0, b, b * b, b * b * b, b * b * b * b], \
+        [1.0, c, c * c, c * c * c, c * c * c * c]
+    return [pa[p] * pb[q] * pc[r] for p, q, r in BASIS_EXPONENTS]
+
+
+def gradient_matrix() -> np.ndarray:
+    """D (3 * 19, 23): row i * 19 + m holds the coefficient of monomial m in d Phi_j / d(a, b, c)_i."""
+    index = {e: m for m, e in enumerate(GRAD_EXPONENTS)}
+    n = len(GRAD_EXPONENTS)
+    D = np.zeros((3 * n, len(BASIS_EXPONENTS)))
+    for j, exp in enumerate(BASIS_EXPONENTS):
+        for i in range(3):
+            if exp[i]:
+                low = list(exp)
+                low[i] -= 1
+                D[i * n + index[tuple(low)], j] = exp[i]
+    return D
+
+
+def actuator_cost(u: float, ubar: float, r: float) -> float:
+    """One term of R_u (eq. 17) in closed form: r ubar^2 [(1 + z) ln(1 + z) + (1 - z) ln(1 - z)], z = u / ubar.
+
+    Equal to 2 r ubar [u atanh(z) + (ubar / 2) ln(1 - z^2)] and finite (2 ln 2 r ubar^2) at |z| = 1,
+    which a saturated tanh reaches in floating point.
+    """
+    z = u / ubar
+    if not -1.0 <= z <= 1.0:
+        return math.inf
+    hi = (1.0 + z) * math.log1p(z) if z > -1.0 else 0.0
+    lo = (1.0 - z) * math.log1p(-z) if z < 1.0 else 0.0
+    return r * ubar * ubar * (hi + lo)
+
+
+def schedule(h: float, r_hw: float) -> tuple[float, float]:
+    """s(h) = (1 + cos(pi h / r_hw)) / 2 of Sec. IV-C and ds/dh [1/m]."""
+    k = math.pi / r_hw
+    return 0.5 + 0.5 * math.cos(k * h), -0.5 * k * math.sin(k * h)
+
+
+def bounded_barrier(h: float, r_hw: float, k_p: float, c: float) -> tuple[float, float]:
+    """B_bound = k_p s(h) / (h + c) (eq. 28) and dB_bound/dh [1/m]."""
+    s, ds = schedule(h, r_hw)
+    den = h + c
+    return k_p * s / den, k_p * (ds * den - s) / (den * den)
+
+
+@register("et_adp")
+class EtADP(Controller):
+    """Single-critic event-triggered ADP tracker with the lane-keeping reciprocal barrier."""
+
+    @dataclass(frozen=True)
+    class Config:
+        """Table I defaults; every open choice of the paper is a field.
+
+        alpha_1, alpha_2: critic flow / jump gains (eqs. 34-35); alpha: attenuation level (eqs. 20, 33);
+        gamma: trigger floor (eq. 36) [input units]; Q: error weight (3x3, PSD); R: diagonal of the
+        input weight (eq. 17); ubar: mismatch bound (eq. 14) [m/s, rad/s], None = the problem's
+        (5, 5 in the paper's scenario); k_p, c: barrier gain and offset (Sec. IV-C, V).
+        cbf: barrier in cost and value (scenario 2) or not (scenario 1).
+        basis: "frame_poly" (monomials of the reference-frame error) or "world_poly" (world-frame error).
+        initial_weights: 23 weights, None = U[0, 1] drawn from the run's seed (Sec. V).
+        probing: where the probing signal enters: "regressor" (added to dPhi at each event, Sec. V),
+          "input" (added to u_mm held at each event, clipped to ubar) or "none";
+        probing_dist: "gaussian" = N(0, probing_std^2) clipped to +-probing_bound (zero mean), or
+          "uniform" = U[0, probing_bound] (the literal "in [0, 1]"); probing_until: window [s].
+        hold_feedforward / hold_weights: whether the held input keeps u_ss(t_k) / the weights of t_k^+
+          (zero-order hold of eq. 32); False refreshes that part at every step (the actuator command then
+          changes every step, so the trace counts every step as an update; ``events`` counts feedback).
+        threshold_G: G at the current state ("current", eqs. 33 and 36 as printed) or at z_es ("event")
+          in the trigger threshold; the Bellman residual always uses eq. 33 with G(z).
+        lane_mode: lateral offset for h_cbf: "paper" (normal at the current reference point) or
+          "geometric" (closest path point).
+        barrier_guard: "clamp" evaluates B = k_p s / h at max(h, h_min) [m] (the paper's x0 has h = 0,
+          where B is infinite); "none" uses B as is (inf for h <= 0: the run ends diverged).
+        event_rule: "eq36" (the paper's trigger) or "trigger" (the configured trigger, e.g. every_step
+          for the continuous-feedback baseline).
+        """
+
+        alpha_1: float = 0.004
+        alpha_2: float = 0.08
+        alpha: float = 5.0
+        gamma: float = 0.001
+        Q: tuple[tuple[float, ...], ...] = _I3
+        R: tuple[float, float] = (1.0, 1.0)
+        ubar: Optional[tuple[float, float]] = None
+        k_p: float = 3.5
+        c: float = 1.0
+        cbf: bool = True
+        basis: Literal["frame_poly", "world_poly"] = "frame_poly"
+        initial_weights: Optional[tuple[float, ...]] = None
+        probing: Literal["regressor", "input", "none"] = "regressor"
+        probing_dist: Literal["gaussian", "uniform"] = "gaussian"
+        probing_std: float = 0.5
+        probing_bound: float = 1.0
+        probing_until: float = 10.0
+        hold_feedforward: bool = True
+        hold_weights: bool = True
+        threshold_G: Literal["current", "event"] = "current"
+        lane_mode: Literal["paper", "geometric"] = "paper"
+        barrier_guard: Literal["clamp", "none"] = "clamp"
+        h_min: float = 0.01
+        event_rule: Literal["eq36", "trigger"] = "eq36"
+
+        def __post_init__(self):
+            for name in ("alpha_1", "alpha_2", "probing_std", "probing_until"):
+                if getattr(self, name) < 0:
+                    raise ConfigError(name, getattr(self, name), "must be non-negative")
+            for name in ("alpha", "gamma", "k_p", "c", "h_min", "probing_bound"):
+                if getattr(self, name) <= 0:
+                    raise ConfigError(name, getattr(self, name), "must be positive")
+            try:
+                Q = np.array(self.Q, dtype=float)
+            except ValueError:
+                raise ConfigError("Q", self.Q, "must be a 3x3 matrix (list of rows)") from None
+            check_weights(Q, np.diag(self.R))
+            if self.ubar is not None and min(self.ubar) <= 0:
+                raise ConfigError("ubar", list(self.ubar), "must be positive")
+            if self.initial_weights is not None and len(self.initial_weights) != len(BASIS_EXPONENTS):
+                raise ConfigError("initial_weights", list(self.initial_weights),
+                                  f"must have {len(BASIS_EXPONENTS)} entries (l_N)")
+            if self.event_rule == "trigger" and not (self.hold_feedforward and self.hold_weights):
+                raise ConfigError("event_rule", self.event_rule,
+                                  "a configured trigger needs hold_feedforward = hold_weights = true")
+
+    def __init__(self, config=None, *, trigger=None, **params):
+        super().__init__(config, trigger=trigger, **params)
+        if trigger is not None and self.config.event_rule == "eq36":
+            raise ConfigError("trigger", trigger, "is only used with event_rule = 'trigger' (eq36 is the default)")
+
+    def resolved(self) -> dict:
+        out = super().resolved()
+        if self.config.event_rule == "eq36":
+            del out["trigger"]  # eq. 36 decides; the placeholder trigger is never consulted
+        return out
+
+    # --- run set-up ---------------------------------------------------------------------------
+    def reset(self, problem: Problem, *, seed: int) -> None:
+        super().reset(problem, seed=seed)
+        cfg = self.config
+        self.ubar = tuple(cfg.ubar) if cfg.ubar is not None else tuple(problem.mismatch_bound)
+        self.r_hw = problem.lane.half_width
+        ref = problem.reference
+        self._reference = ref
+        self._dt = problem.dt
+        n = int(round(problem.horizon / problem.dt))
+        t = np.arange(n + 1) * problem.dt
+        S, U = ref.states(t), ref.feedforwards(t)
+        self._table = list(zip(S[:, 0].tolist(), S[:, 1].tolist(), S[:, 2].tolist(), np.cos(S[:, 2]).tolist(),
+                               np.sin(S[:, 2]).tolist(), U[:, 0].tolist(), U[:, 1].tolist()))
+        Q = cfg.Q
+        self._q = (Q[0][0], Q[1][1], Q[2][2], 2 * Q[0][1], 2 * Q[0][2], 2 * Q[1][2])
+        self._D = gradient_matrix()
+        self._frame = cfg.basis == "frame_poly"
+        self._drift_time = problem.horizon - 5.0
+        W0 = (np.array(cfg.initial_weights, dtype=float) if cfg.initial_weights is not None
+              else self.rng.uniform(0.0, 1.0, len(BASIS_EXPONENTS)))
+        self.W = W0                        # W(t_k^+), numpy (23,)
+        self.Wdot = np.zeros_like(W0)      # flow rate of eq. 35 over the current interval
+        self._C = self._split(self._D @ W0)  # gradient coefficients of W(t_k^+)'Phi, three lists of 19
+        self._Cd = self._split(np.zeros(3 * len(GRAD_EXPONENTS)))
+        self._tau = 0.0                    # time since the last event [s]
+        self._integral = 0.0               # running-cost integral over the open interval
+        self._k = 0                        # events so far
+        self._s_closest = None             # warm start of the geometric closest-point search
+        self._obs_t = None
+        self._event_now = True
+        self._W_drift = None
+        self.guard_barrier = 0
+        self.guard_nonfinite = 0
+        self.last_delta = math.nan
+
+    @staticmethod
+    def _split(vec: np.ndarray) -> tuple[list, list, list]:
+        v = vec.tolist()
+        n = len(GRAD_EXPONENTS)
+        return v[:n], v[n:2 * n], v[2 * n:]
+
+    def _ref(self, t: float):
+        """(x_d, y_d, theta_d, cos theta_d, sin theta_d, v_d, w_d) at t, from the per-step table when t is on the grid."""
+        k = int(t / self._dt + 0.5)
+        if k < len(self._table) and abs(k * self._dt - t) <= 1e-9 * max(1.0, t):
+            return self._table[k]
+        xd, yd, thd = self._reference.state(t)
+        vd, wd = self._reference.feedforward(t)
+        return xd, yd, thd, math.cos(thd), math.sin(thd), vd, wd
+
+    # --- per-step evaluation -------------------------------------------------------------------
+    def _lateral(self, x, dx, dy, cd, sd) -> tuple[float, float, float]:
+        """(h_cbf [m], grad_p h_cbf): the lane margin r_hw - |e_lat| and its gradient (world frame)."""
+        if self.config.lane_mode == "paper":
+            e_lat = -sd * dx + cd * dy                      # n(theta_d)'(p - p_d)
+            nx, ny = -sd, cd
+        else:
+            s = self._closest(x[0], x[1])
+            px, py, tx, ty, _, _ = self._reference._curve(s, math)
+            norm = math.hypot(tx, ty)
+            nx, ny = -ty / norm, tx / norm                  # normal at the closest point (envelope theorem)
+            e_lat = nx * (x[0] - px) + ny * (x[1] - py)
+        sgn = 1.0 if e_lat > 0 else -1.0 if e_lat < 0 else 0.0
+        return self.r_hw - abs(e_lat), -sgn * nx, -sgn * ny
+
+    def _closest(self, px: float, py: float) -> float:
+        """Closest path parameter by Newton on t'(c(s) - p) = 0, warm-started from the last step."""
+        if self._s_closest is None:
+            self._s_closest = float(self._reference.closest(np.array([px, py])))
+        s = self._s_closest
+        for _ in range(3):
+            x, y, dx, dy, ddx, ddy = self._reference._curve(s, math)
+            rx, ry = x - px, y - py
+            hess = dx * dx + dy * dy + ddx * rx + ddy * ry
+            if hess <= 0:
+                break
+            s -= (dx * rx + dy * ry) / hess
+        self._s_closest = s
+        return s
+
+    def _observe(self, t: float, x):
+        """Everything at (t, x) that the trigger, the event and the integrand share; cached per step."""
+        if self._obs_t == t and self._obs_x == x:
+            return self._obs
+        xd, yd, thd, cd, sd, vd, wd = self._ref(t)
+        dx, dy = x[0] - xd, x[1] - yd
+        eth = math.remainder(x[2] - thd, _TAU)
+        cth, sth = math.cos(x[2]), math.sin(x[2])
+        if self._frame:
+            a, b = cd * dx + sd * dy, -sd * dx + cd * dy
+            gva, gvb = cth * cd + sth * sd, sth * cd - cth * sd   # G'(z) maps (d/da, d/db) to v
+        else:
+            a, b = dx, dy
+            gva, gvb = cth, sth
+        m = grad_monomials(a, b, eth)
+        cfg = self.config
+        if cfg.cbf:
+            h, hx, hy = self._lateral(x, dx, dy, cd, sd)
+            hv = cth * hx + sth * hy                              # G'(z) grad h (v channel only)
+            Bb, dBb = bounded_barrier(h, self.r_hw, cfg.k_p, cfg.c)
+        else:
+            h = hx = hy = hv = Bb = dBb = 0.0
+        self._obs_t, self._obs_x = t, x
+        self._obs = (a, b, eth, dx, dy, cth, sth, cd, sd, gva, gvb, m, h, hv, Bb, dBb, vd, wd, hx, hy)
+        return self._obs
+
+    def _policy(self, obs, tau: float) -> tuple[float, float]:
+        """u(t) of eq. 25 with the estimate of eq. 31: at z = obs, weights W(t_k^+) + tau Wdot, feedforward now."""
+        m, (Ca, Cb, Cc), (Da, Db, Dc) = obs[11], self._C, self._Cd
+        ga = sum(map(mul, Ca, m))
+        gb = sum(map(mul, Cb, m))
+        gc = sum(map(mul, Cc, m))
+        if tau:
+            ga += tau * sum(map(mul, Da, m))
+            gb += tau * sum(map(mul, Db, m))
+            gc += tau * sum(map(mul, Dc, m))
+        gv = obs[9] * ga + obs[10] * gb + obs[15] * obs[13]
+        (uv, uw), (rv, rw) = self.ubar, self.config.R
+        return -uv * math.tanh(gv / (2.0 * uv * rv)) + obs[16], -uw * math.tanh(gc / (2.0 * uw * rw)) + obs[17]
+
+    def _held(self, obs) -> tuple[float, float]:
+        """u_es(t): the input being applied now (eq. 32, with the hold choices of the config)."""
+        if self.config.hold_weights:
+            vm, wm = self._umm
+        else:
+            (uv, uw), (rv, rw), (q0v, q0w, q1v, q1w) = self.ubar, self.config.R, self._q_es
+            vm = -uv * math.tanh((q0v + self._tau * q1v) / (2.0 * uv * rv)) + self._probe_u[0]
+            wm = -uw * math.tanh((q0w + self._tau * q1w) / (2.0 * uw * rw)) + self._probe_u[1]
+        if self.config.hold_feedforward:
+            return vm + self._uss[0], wm + self._uss[1]
+        return vm + obs[16], wm + obs[17]
+
+    def _grad_held(self):
+        """World-frame (dV/de_x, dV/de_y, dV/de_theta) at z_es used by eqs. 33 and 36."""
+        if self.config.hold_weights:
+            return self._P
+        P, P1, tau = self._P, self._P1, self._tau
+        return P[0] + tau * P1[0], P[1] + tau * P1[1], P[2] + tau * P1[2]
+
+    def _threshold_terms(self, obs) -> float:
+        """|G(z)' gradV(z_es)|^2: eq. 33 (and eq. 36 with threshold_G = current)."""
+        P = self._grad_held()
+        v = obs[5] * P[0] + obs[6] * P[1]
+        return v * v + P[2] * P[2]
+
+    def due(self, t, x, u_held) -> bool:
+        """Eq. 36: ||u_es - u(t)||^2 >= max(gamma^2, ||G' gradV(z_es)||^2 / (4 alpha^4)); non-finite fires."""
+        cfg = self.config
+        if cfg.event_rule == "trigger":
+            self._event_now = self.trigger.due(t, x, u_held)
+            return self._event_now
+        obs = self._observe(t, x)
+        uv, uw = self._policy(obs, self._tau)
+        live = not (cfg.hold_feedforward and cfg.hold_weights)
+        hv, hw = self._held(obs) if live else u_held
+        ev, ew = hv - uv, hw - uw
+        eu2 = ev * ev + ew * ew
+        if cfg.threshold_G == "current" or not cfg.hold_weights:
+            gp2 = self._threshold_terms(obs)
+        else:
+            gp2 = self._gp2_event
+        bound = gp2 / (4.0 * cfg.alpha ** 4)
+        gamma2 = cfg.gamma * cfg.gamma
+        fire = eu2 >= (bound if bound > gamma2 else gamma2)
+        if not math.isfinite(eu2 + bound):
+            fire = True  # let update() report the non-finite value: the run ends diverged here
+        self._event_now = fire
+        return fire or live
+
+    # --- events ------------------------------------------------------------------------------
+    def update(self, t, x):
+        obs = self._observe(t, x)
+        if not self._event_now and self._k:
+            return self._held(obs)      # live hold: refresh the command, no feedback event
+        return self._event(t, obs)
+
+    def _draw(self, n: int) -> np.ndarray:
+        cfg = self.config
+        if cfg.probing_dist == "gaussian":
+            return np.clip(self.rng.normal(0.0, cfg.probing_std, n), -cfg.probing_bound, cfg.probing_bound)
+        return self.rng.uniform(0.0, cfg.probing_bound, n)
+
+    def _event(self, t, obs):
+        cfg = self.config
+        a, b, c = obs[0], obs[1], obs[2]
+        phi = np.array(basis_values(a, b, c))
+        Bb = obs[14]
+        probing = t < cfg.probing_until
+        if self._k:
+            tau = self._tau
+            W_minus = self.W + tau * self.Wdot if tau else self.W
+            dphi = phi - self._phi
+            if probing and cfg.probing == "regressor":
+                dphi = dphi + self._draw(len(dphi))
+            delta = self._integral + float(W_minus @ dphi) + (Bb - self._Bb)
+            norm = 1.0 + float(dphi @ dphi)
+            gain = delta / (norm * norm)
+            self.W = W_minus - (cfg.alpha_2 * gain) * dphi
+            self.Wdot = (-cfg.alpha_1 * gain) * dphi
+            dd = self._D @ dphi
+            self._C = self._split(self._D @ self.W)
+            self._Cd = self._split((-cfg.alpha_1 * gain) * dd)
+            self.last_delta = delta
+        self._phi, self._Bb = phi, Bb
+        self._k += 1
+        self._tau = 0.0
+        self._integral = 0.0
+        # held policy at z_es with W(t_k^+) (eq. 32) and its gradient for eqs. 33, 36
+        m = obs[11]
+        ga, gb, gc = (sum(map(mul, C, m)) for C in self._C)
+        dh = obs[15]
+        if self._frame:
+            cd, sd = obs[7], obs[8]
+            px, py = cd * ga - sd * gb, sd * ga + cd * gb
+        else:
+            px, py = ga, gb
+        if cfg.cbf:
+            px, py = px + dh * obs[18], py + dh * obs[19]
+        self._P = (px, py, gc)
+        cth, sth = obs[5], obs[6]
+        q0v, q0w = cth * px + sth * py, gc
+        (uv, uw), (rv, rw) = self.ubar, cfg.R
+        vm = -uv * math.tanh(q0v / (2.0 * uv * rv))
+        wm = -uw * math.tanh(q0w / (2.0 * uw * rw))
+        self._probe_u = (0.0, 0.0)
+        if probing and cfg.probing == "input":
+            pv, pw = self._draw(2).tolist()
+            self._probe_u = (pv, pw)
+            vm = min(max(vm + pv, -uv), uv)
+            wm = min(max(wm + pw, -uw), uw)
+        self._umm = (vm, wm)
+        self._uss = (obs[16], obs[17])
+        self._gp2_event = q0v * q0v + q0w * q0w
+        if not cfg.hold_weights:
+            da, db, dc = (sum(map(mul, C, m)) for C in self._Cd)
+            if self._frame:
+                da, db = cd * da - sd * db, sd * da + cd * db
+            self._P1 = (da, db, dc)
+            self._q_es = (q0v, q0w, cth * da + sth * db, dc)
+        u = self._held(obs)
+        check = u[0] + u[1] + float(self.W.sum()) + float(self.Wdot.sum()) + px + py + gc
+        if not math.isfinite(check):
+            self.guard_nonfinite += 1
+            return math.nan, math.nan  # the engine ends the run "diverged" at this step
+        return u
+
+    # --- between samples -----------------------------------------------------------------------
+    def advance(self, t, x, u_applied, dt):
+        """Accumulate the running cost of eq. 20 over [t, t + dt] and let the critic flow (eq. 35)."""
+        obs = self._observe(t, x)
+        cfg = self.config
+        q = self._q
+        dx, dy, eth = obs[3], obs[4], obs[2]
+        r = (q[0] * dx * dx + q[1] * dy * dy + q[2] * eth * eth + q[3] * dx * dy + q[4] * dx * eth
+             + q[5] * dy * eth)
+        if cfg.hold_weights:
+            vm, wm = self._umm
+        else:
+            hv, hw = self._held(obs)
+            vm, wm = hv - (self._uss[0] if cfg.hold_feedforward else obs[16]), \
+                hw - (self._uss[1] if cfg.hold_feedforward else obs[17])
+        (uv, uw), (rv, rw) = self.ubar, cfg.R
+        r += actuator_cost(vm, uv, rv) + actuator_cost(wm, uw, rw)
+        if cfg.cbf:
+            h = obs[12]
+            if cfg.barrier_guard == "clamp" and h < cfg.h_min:
+                h = cfg.h_min
+                self.guard_barrier += 1
+            r += cfg.k_p * schedule(h, self.r_hw)[0] / h if h > 0 else math.inf
+        r -= self._threshold_terms(obs) / (4.0 * cfg.alpha * cfg.alpha)   # alpha^2 |e_hat_u|^2, eq. 33
+        self._integral += r * dt
+        self._tau += dt
+        if self._W_drift is None and t + dt > self._drift_time + 1e-12:
+            self._W_drift = self.weights()
+
+    def weights(self) -> np.ndarray:
+        """W(t) now: W(t_k^+) + (t - t_k) Wdot."""
+        return self.W + self._tau * self.Wdot
+
+    def diagnostics(self) -> dict[str, float]:
+        W = self.weights()
+        drift = float(np.linalg.norm(W - self._W_drift)) if self._W_drift is not None else math.nan
+        return {"events": self._k, "weight_norm": float(np.linalg.norm(W)), "weight_drift_5s": drift,
+                "guard_barrier_steps": self.guard_barrier, "guard_nonfinite": self.guard_nonfinite,
+                "last_delta": self.last_delta}
