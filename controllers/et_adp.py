@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from operator import mul
 from typing import Literal, Optional
 
 import numpy as np
@@ -219,29 +218,32 @@ class EtADP(Controller):
         self._q = (Q[0][0], Q[1][1], Q[2][2], 2 * Q[0][1], 2 * Q[0][2], 2 * Q[1][2])
         self._D = gradient_matrix()
         self._frame = cfg.basis == "frame_poly"
+        self._cbf, self._paper_lane = cfg.cbf, cfg.lane_mode == "paper"
+        self._live = not (cfg.hold_feedforward and cfg.hold_weights)
+        self._thr_now = cfg.threshold_G == "current" or not cfg.hold_weights
+        self._gamma2 = cfg.gamma * cfg.gamma
+        self._inv4a4, self._inv4a2 = 1.0 / (4.0 * cfg.alpha ** 4), 1.0 / (4.0 * cfg.alpha ** 2)
+        self._kv, self._kw = 1.0 / (2.0 * self.ubar[0] * cfg.R[0]), 1.0 / (2.0 * self.ubar[1] * cfg.R[1])
+        self._pi_r = math.pi / self.r_hw
         self._drift_time = problem.horizon - 5.0
         W0 = (np.array(cfg.initial_weights, dtype=float) if cfg.initial_weights is not None
               else self.rng.uniform(0.0, 1.0, len(BASIS_EXPONENTS)))
         self.W = W0                        # W(t_k^+), numpy (23,)
         self.Wdot = np.zeros_like(W0)      # flow rate of eq. 35 over the current interval
-        self._C = self._split(self._D @ W0)  # gradient coefficients of W(t_k^+)'Phi, three lists of 19
-        self._Cd = self._split(np.zeros(3 * len(GRAD_EXPONENTS)))
+        # rows 0-2: coefficients of d(W(t_k^+)'Phi)/d(a, b, c) over the 19 monomials; rows 3-5: their flow rate
+        self._M = np.zeros((6, len(GRAD_EXPONENTS)))
+        self._M[:3] = (self._D @ W0).reshape(3, -1)
         self._tau = 0.0                    # time since the last event [s]
         self._integral = 0.0               # running-cost integral over the open interval
         self._k = 0                        # events so far
         self._s_closest = None             # warm start of the geometric closest-point search
         self._obs_t = None
+        self._gp2_t = None
         self._event_now = True
         self._W_drift = None
         self.guard_barrier = 0
         self.guard_nonfinite = 0
         self.last_delta = math.nan
-
-    @staticmethod
-    def _split(vec: np.ndarray) -> tuple[list, list, list]:
-        v = vec.tolist()
-        n = len(GRAD_EXPONENTS)
-        return v[:n], v[n:2 * n], v[2 * n:]
 
     def _ref(self, t: float):
         """(x_d, y_d, theta_d, cos theta_d, sin theta_d, v_d, w_d) at t, from the per-step table when t is on the grid."""
@@ -297,39 +299,46 @@ class EtADP(Controller):
             a, b = dx, dy
             gva, gvb = cth, sth
         m = grad_monomials(a, b, eth)
-        cfg = self.config
-        if cfg.cbf:
-            h, hx, hy = self._lateral(x, dx, dy, cd, sd)
+        if self._cbf:
+            if self._paper_lane:
+                e_lat = -sd * dx + cd * dy                        # n(theta_d)'(p - p_d)
+                h = self.r_hw - abs(e_lat)
+                hx, hy = (sd, -cd) if e_lat > 0 else (-sd, cd) if e_lat < 0 else (0.0, 0.0)
+            else:
+                h, hx, hy = self._lateral(x, dx, dy, cd, sd)
             hv = cth * hx + sth * hy                              # G'(z) grad h (v channel only)
-            Bb, dBb = bounded_barrier(h, self.r_hw, cfg.k_p, cfg.c)
+            cfg = self.config
+            kh = self._pi_r * h                                   # inline schedule() and bounded_barrier()
+            s = 0.5 + 0.5 * math.cos(kh)
+            ds = -0.5 * self._pi_r * math.sin(kh)
+            den = h + cfg.c
+            Bb = cfg.k_p * s / den
+            dBb = cfg.k_p * (ds * den - s) / (den * den)
         else:
-            h = hx = hy = hv = Bb = dBb = 0.0
+            h = hx = hy = hv = Bb = dBb = s = 0.0
         self._obs_t, self._obs_x = t, x
-        self._obs = (a, b, eth, dx, dy, cth, sth, cd, sd, gva, gvb, m, h, hv, Bb, dBb, vd, wd, hx, hy)
+        self._obs = (a, b, eth, dx, dy, cth, sth, cd, sd, gva, gvb, m, h, hv, Bb, dBb, vd, wd, hx, hy, s)
         return self._obs
 
     def _policy(self, obs, tau: float) -> tuple[float, float]:
         """u(t) of eq. 25 with the estimate of eq. 31: at z = obs, weights W(t_k^+) + tau Wdot, feedforward now."""
-        m, (Ca, Cb, Cc), (Da, Db, Dc) = obs[11], self._C, self._Cd
-        ga = sum(map(mul, Ca, m))
-        gb = sum(map(mul, Cb, m))
-        gc = sum(map(mul, Cc, m))
+        ga, gb, gc, da, db, dc = self._M.dot(obs[11]).tolist()   # one 6x19 product: cheaper than six sums
         if tau:
-            ga += tau * sum(map(mul, Da, m))
-            gb += tau * sum(map(mul, Db, m))
-            gc += tau * sum(map(mul, Dc, m))
+            ga += tau * da
+            gb += tau * db
+            gc += tau * dc
         gv = obs[9] * ga + obs[10] * gb + obs[15] * obs[13]
-        (uv, uw), (rv, rw) = self.ubar, self.config.R
-        return -uv * math.tanh(gv / (2.0 * uv * rv)) + obs[16], -uw * math.tanh(gc / (2.0 * uw * rw)) + obs[17]
+        uv, uw = self.ubar
+        return -uv * math.tanh(gv * self._kv) + obs[16], -uw * math.tanh(gc * self._kw) + obs[17]
 
     def _held(self, obs) -> tuple[float, float]:
         """u_es(t): the input being applied now (eq. 32, with the hold choices of the config)."""
         if self.config.hold_weights:
             vm, wm = self._umm
         else:
-            (uv, uw), (rv, rw), (q0v, q0w, q1v, q1w) = self.ubar, self.config.R, self._q_es
-            vm = -uv * math.tanh((q0v + self._tau * q1v) / (2.0 * uv * rv)) + self._probe_u[0]
-            wm = -uw * math.tanh((q0w + self._tau * q1w) / (2.0 * uw * rw)) + self._probe_u[1]
+            (uv, uw), (q0v, q0w, q1v, q1w), (pv, pw) = self.ubar, self._q_es, self._probe_u
+            vm = min(max(-uv * math.tanh((q0v + self._tau * q1v) * self._kv) + pv, -uv), uv)
+            wm = min(max(-uw * math.tanh((q0w + self._tau * q1w) * self._kw) + pw, -uw), uw)
         if self.config.hold_feedforward:
             return vm + self._uss[0], wm + self._uss[1]
         return vm + obs[16], wm + obs[17]
@@ -355,16 +364,17 @@ class EtADP(Controller):
             return self._event_now
         obs = self._observe(t, x)
         uv, uw = self._policy(obs, self._tau)
-        live = not (cfg.hold_feedforward and cfg.hold_weights)
+        live = self._live
         hv, hw = self._held(obs) if live else u_held
         ev, ew = hv - uv, hw - uw
         eu2 = ev * ev + ew * ew
-        if cfg.threshold_G == "current" or not cfg.hold_weights:
+        if self._thr_now:
             gp2 = self._threshold_terms(obs)
+            self._gp2_t, self._gp2 = t, gp2
         else:
             gp2 = self._gp2_event
-        bound = gp2 / (4.0 * cfg.alpha ** 4)
-        gamma2 = cfg.gamma * cfg.gamma
+        bound = gp2 * self._inv4a4
+        gamma2 = self._gamma2
         fire = eu2 >= (bound if bound > gamma2 else gamma2)
         if not math.isfinite(eu2 + bound):
             fire = True  # let update() report the non-finite value: the run ends diverged here
@@ -401,17 +411,17 @@ class EtADP(Controller):
             gain = delta / (norm * norm)
             self.W = W_minus - (cfg.alpha_2 * gain) * dphi
             self.Wdot = (-cfg.alpha_1 * gain) * dphi
-            dd = self._D @ dphi
-            self._C = self._split(self._D @ self.W)
-            self._Cd = self._split((-cfg.alpha_1 * gain) * dd)
+            dd = (self._D @ dphi).reshape(3, -1)
+            M = self._M
+            M[:3] += tau * M[3:] - (cfg.alpha_2 * gain) * dd     # D W(t_k^+) = D W(t_k^-) - alpha_2 gain D dPhi
+            M[3:] = (-cfg.alpha_1 * gain) * dd
             self.last_delta = delta
         self._phi, self._Bb = phi, Bb
         self._k += 1
         self._tau = 0.0
         self._integral = 0.0
         # held policy at z_es with W(t_k^+) (eq. 32) and its gradient for eqs. 33, 36
-        m = obs[11]
-        ga, gb, gc = (sum(map(mul, C, m)) for C in self._C)
+        ga, gb, gc, da, db, dc = self._M.dot(obs[11]).tolist()
         dh = obs[15]
         if self._frame:
             cd, sd = obs[7], obs[8]
@@ -423,9 +433,9 @@ class EtADP(Controller):
         self._P = (px, py, gc)
         cth, sth = obs[5], obs[6]
         q0v, q0w = cth * px + sth * py, gc
-        (uv, uw), (rv, rw) = self.ubar, cfg.R
-        vm = -uv * math.tanh(q0v / (2.0 * uv * rv))
-        wm = -uw * math.tanh(q0w / (2.0 * uw * rw))
+        uv, uw = self.ubar
+        vm = -uv * math.tanh(q0v * self._kv)
+        wm = -uw * math.tanh(q0w * self._kw)
         self._probe_u = (0.0, 0.0)
         if probing and cfg.probing == "input":
             pv, pw = self._draw(2).tolist()
@@ -435,8 +445,9 @@ class EtADP(Controller):
         self._umm = (vm, wm)
         self._uss = (obs[16], obs[17])
         self._gp2_event = q0v * q0v + q0w * q0w
+        self._gp2_t, self._gp2 = t, self._gp2_event                 # G(z) = G(z_es) at the event itself
+        self._Ru = actuator_cost(vm, uv, cfg.R[0]) + actuator_cost(wm, uw, cfg.R[1])
         if not cfg.hold_weights:
-            da, db, dc = (sum(map(mul, C, m)) for C in self._Cd)
             if self._frame:
                 da, db = cd * da - sd * db, sd * da + cd * db
             self._P1 = (da, db, dc)
@@ -452,30 +463,40 @@ class EtADP(Controller):
     def advance(self, t, x, u_applied, dt):
         """Accumulate the running cost of eq. 20 over [t, t + dt] and let the critic flow (eq. 35)."""
         obs = self._observe(t, x)
-        cfg = self.config
         q = self._q
         dx, dy, eth = obs[3], obs[4], obs[2]
         r = (q[0] * dx * dx + q[1] * dy * dy + q[2] * eth * eth + q[3] * dx * dy + q[4] * dx * eth
              + q[5] * dy * eth)
-        if cfg.hold_weights:
-            vm, wm = self._umm
-        else:
+        if self._live:
+            cfg = self.config
             hv, hw = self._held(obs)
-            vm, wm = hv - (self._uss[0] if cfg.hold_feedforward else obs[16]), \
-                hw - (self._uss[1] if cfg.hold_feedforward else obs[17])
-        (uv, uw), (rv, rw) = self.ubar, cfg.R
-        r += actuator_cost(vm, uv, rv) + actuator_cost(wm, uw, rw)
-        if cfg.cbf:
+            ff = self._uss if cfg.hold_feedforward else (obs[16], obs[17])
+            r += actuator_cost(hv - ff[0], self.ubar[0], cfg.R[0]) + actuator_cost(hw - ff[1], self.ubar[1], cfg.R[1])
+        else:
+            r += self._Ru                                   # R_u(u_mm) of the held mismatch (eq. 17)
+        if self._cbf:
             h = obs[12]
-            if cfg.barrier_guard == "clamp" and h < cfg.h_min:
-                h = cfg.h_min
+            cfg = self.config
+            if h < cfg.h_min and cfg.barrier_guard == "clamp":
                 self.guard_barrier += 1
-            r += cfg.k_p * schedule(h, self.r_hw)[0] / h if h > 0 else math.inf
-        r -= self._threshold_terms(obs) / (4.0 * cfg.alpha * cfg.alpha)   # alpha^2 |e_hat_u|^2, eq. 33
+                r += cfg.k_p * schedule(cfg.h_min, self.r_hw)[0] / cfg.h_min
+            else:
+                r += cfg.k_p * obs[20] / h if h > 0 else math.inf   # B = k_p s / h_cbf
+        gp2 = self._gp2 if self._gp2_t == t else self._threshold_terms(obs)
+        r -= gp2 * self._inv4a2                             # alpha^2 |e_hat_u|^2 with e_hat_u of eq. 33
         self._integral += r * dt
         self._tau += dt
         if self._W_drift is None and t + dt > self._drift_time + 1e-12:
             self._W_drift = self.weights()
+
+    def value(self, t: float, x) -> float:
+        """V_hat(z) = W(t)'Phi(z) + B_bound(z) (eqs. 28-30) at time t [s] and state x, current weights."""
+        obs = self._observe(t, tuple(x))
+        return float(self.weights() @ np.array(basis_values(obs[0], obs[1], obs[2]))) + obs[14]
+
+    def policy(self, t: float, x) -> tuple[float, float]:
+        """The continuous policy u(t) of eq. 25 with the estimate of eq. 31 (what eq. 36 compares against)."""
+        return self._policy(self._observe(t, tuple(x)), self._tau)
 
     def weights(self) -> np.ndarray:
         """W(t) now: W(t_k^+) + (t - t_k) Wdot."""
