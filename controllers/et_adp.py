@@ -274,13 +274,16 @@ class EtADP(Controller):
         if self._s_closest is None:
             self._s_closest = float(self._reference.closest(np.array([px, py])))
         s = self._s_closest
-        for _ in range(3):
+        for _ in range(8):  # converges in 1-2 iterations from the last step's s
             x, y, dx, dy, ddx, ddy = self._reference._curve(s, math)
             rx, ry = x - px, y - py
             hess = dx * dx + dy * dy + ddx * rx + ddy * ry
             if hess <= 0:
                 break
-            s -= (dx * rx + dy * ry) / hess
+            step = (dx * rx + dy * ry) / hess
+            s -= step
+            if abs(step) < 1e-13:
+                break
         self._s_closest = s
         return s
 
