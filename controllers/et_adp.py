@@ -398,6 +398,10 @@ class EtADP(Controller):
         return self.rng.uniform(0.0, cfg.probing_bound, n)
 
     def _event(self, t, obs):
+        with np.errstate(all="ignore"):  # a non-finite result is checked below and ends the run diverged
+            return self._event_update(t, obs)
+
+    def _event_update(self, t, obs):
         cfg = self.config
         a, b, c = obs[0], obs[1], obs[2]
         phi = np.array(basis_values(a, b, c))
@@ -506,7 +510,8 @@ class EtADP(Controller):
         return self.W + self._tau * self.Wdot
 
     def diagnostics(self) -> dict[str, float]:
-        W = self.weights()
+        with np.errstate(all="ignore"):
+            W = self.weights()
         drift = float(np.linalg.norm(W - self._W_drift)) if self._W_drift is not None else math.nan
         return {"events": self._k, "weight_norm": float(np.linalg.norm(W)), "weight_drift_5s": drift,
                 "guard_barrier_steps": self.guard_barrier, "guard_nonfinite": self.guard_nonfinite,

@@ -225,11 +225,15 @@ def test_nan_input_ends_run_diverged_at_that_step(scenario):
     assert trace.steps >= first_update_after and trace.updated[first_update_after - 1:].sum() == 0
 
 
-def test_unguarded_barrier_at_the_paper_start_is_not_silent(scenario):
-    trace = simulate(controllers.make("et_adp", cbf=True, barrier_guard="none"), scenario, seed=0)
-    # h_cbf(x0) is ~1e-17 in paper mode: B ~ 1e17 is finite, so the run may survive; it must never hide NaN
-    assert trace.status in ("ok", "diverged")
-    assert np.isfinite(trace.u_cmd).all()
+def test_unguarded_barrier_outside_the_lane_diverges_and_the_guard_keeps_it_finite(scenario):
+    """h_cbf < 0 at x0 (paper mode): B = inf enters the first Bellman residual. Without the guard the
+    second event sees delta = inf and the run ends diverged there; with the clamp it stays finite."""
+    from dataclasses import replace
+    outside = replace(scenario, x0=(1.05, 0.0, math.pi / 2), allow_outside_start=True)
+    bare = simulate(controllers.make("et_adp", barrier_guard="none"), outside, seed=0)
+    assert bare.status == "diverged" and bare.updated.sum() == 1 and "non-finite input" in bare.message
+    guarded = simulate(controllers.make("et_adp", barrier_guard="clamp"), outside, seed=0)
+    assert guarded.status == "ok" and guarded.diagnostics["guard_barrier_steps"] > 0
 
 
 def test_config_errors_name_the_field():
