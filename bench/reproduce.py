@@ -21,12 +21,15 @@ import shutil
 from datetime import datetime, timezone
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+
+import controllers
 
 from compare.cli import main as lanebench
 from compare.runner import run_suite
 from compare.store import read_runs
-from compare.suite import load_suite
+from compare.suite import build_scenario, load_suite
 
 SEEDS = 10
 PAPER_ROWS = ("et_adp", "et_adp_cbf", "adp_periodic")
@@ -146,9 +149,11 @@ def findings(p: pd.DataFrame, a: pd.DataFrame) -> str:
 median of {e1:.0f} and {e2:.0f} over {SEEDS} seeds (seed 0: {s0.loc['et_adp', 'diag_events']:.0f} and
 {s0.loc['et_adp_cbf', 'diag_events']:.0f}), with a wide spread across seeds (table above). The direction of
 the paper's claim (fewer updates without the CBF than with it) {'holds' if e1 < e2 else 'does not hold'} in
-our medians, but the CBF scenario needs far fewer updates here than the paper's 7763. Two ablations explain
+our medians, but both medians are well below the paper's counts; the paper's 3826 lies
+{where(p, 'et_adp', 3826)} and its 7763 {where(p, 'et_adp_cbf', 7763)}. Two ablations explain
 where the events come from. (i) *Zero-order hold of the feedforward*: with the defaults the held input keeps
-u_ss(t_k) (eq. 32), so ||e_u|| grows by the drift of u_ss alone and crosses gamma = 0.001 within a few ms;
+u_ss(t_k) (eq. 32), so ||e_u|| grows by the drift of u_ss alone, which reaches gamma = 0.001 after
+{drift_ms():.1f} ms (median over one period of the ellipse; at least {drift_ms(0):.1f} ms);
 applying the feedforward continuously (`feedforward_continuous`) cuts the feedback events from
 {median(a, 'default', 'diag_events'):.0f} to {ff:.0f} (cbf on) and from {median(a, 'cbf_off', 'diag_events'):.0f}
 to {ff1:.0f} (cbf off) -- most events of the default rows are caused by the feedforward drift, not by the
@@ -183,6 +188,25 @@ actuator command every step (actuator updates = 20,000) although feedback events
 events the inter-event integrals are long, the residuals large and the jumps of eq. 34 feed back on
 themselves: in the rows marked `diverged` the critic weights grow until the residual overflows (last
 delta = inf), and the guards end the run at the first non-finite value, see the `diverged` column)."""
+
+
+def where(p: pd.DataFrame, cid: str, value: float) -> str:
+    col = pd.to_numeric(p[p.controller == cid]["diag_events"], errors="coerce")
+    if value > col.max():
+        return f"above all {len(col)} of our seeds (max {col.max():.0f})"
+    if value < col.min():
+        return f"below all {len(col)} of our seeds (min {col.min():.0f})"
+    return f"inside our seed range ({(col < value).sum()} of {len(col)} seeds below it)"
+
+
+def drift_ms(q: float = 50) -> float:
+    """Time [ms] for the feedforward u_ss(t) alone to drift by gamma from u_ss(t_k): percentile q over a period."""
+    suite = load_suite("paper")
+    scenario = build_scenario(suite.scenarios[0][1])
+    gamma = controllers.get("et_adp").Config().gamma
+    t = np.arange(0.0, scenario.reference.period, scenario.dt)
+    rate = np.linalg.norm(np.gradient(scenario.reference.feedforwards(t), scenario.dt, axis=0), axis=1)
+    return float(np.percentile(1e3 * gamma / rate, q))
 
 
 def others(a: pd.DataFrame) -> str:
