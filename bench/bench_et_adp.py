@@ -31,20 +31,29 @@ def main() -> None:
     scenario = build_scenario(suite.scenarios[0][1])
     specs = dict(suite.controllers)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"python {platform.python_version()}, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC")
-    print(f"{'row':<14} {'best [s]':>9} {'median [s]':>11} {'us/step':>8} {'updates':>8}")
-    for row in ROWS:
-        spec = dict(specs[row])
-        kind = spec.pop("kind")
-        times = []
-        for i in range(args.repeats + 1):
+          f"python {platform.python_version()}, load {os.getloadavg()[0]:.2f}, "
+          f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC")
+    wall = {row: [] for row in ROWS}
+    cpu = {row: [] for row in ROWS}
+    split = {}
+    for i in range(args.repeats + 1):  # rows interleaved, so a load change hits every row alike
+        for row in ROWS:
+            spec = dict(specs[row])
+            kind = spec.pop("kind")
             ctrl = controllers.make(kind, **spec)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             trace = simulate(ctrl, scenario, seed=0)
             if i:
-                times.append(time.perf_counter() - t0)
-        best, med = min(times), statistics.median(times)
-        print(f"{row:<14} {best:9.3f} {med:11.3f} {1e6 * med / trace.steps:8.2f} {int(trace.updated.sum()):8d}")
+                wall[row].append(time.perf_counter() - t0)
+                cpu[row].append(time.process_time() - c0)
+            split[row] = (float(trace.update_time.sum()), trace.due_time, trace.steps, int(trace.updated.sum()))
+    print(f"{'row':<14} {'wall best':>9} {'wall med':>9} {'cpu med':>8} {'us/step':>8} {'update [s]':>10} "
+          f"{'due [s]':>8} {'updates':>8}")
+    for row in ROWS:
+        med = statistics.median(wall[row])
+        upd, due, steps, n = split[row]
+        print(f"{row:<14} {min(wall[row]):9.3f} {med:9.3f} {statistics.median(cpu[row]):8.3f} "
+              f"{1e6 * med / steps:8.2f} {upd:10.3f} {due:8.3f} {n:8d}")
 
 
 if __name__ == "__main__":

@@ -394,7 +394,9 @@ class EtADP(Controller):
     def _draw(self, n: int) -> np.ndarray:
         cfg = self.config
         if cfg.probing_dist == "gaussian":
-            return np.clip(self.rng.normal(0.0, cfg.probing_std, n), -cfg.probing_bound, cfg.probing_bound)
+            x = self.rng.normal(0.0, cfg.probing_std, n)
+            np.minimum(x, cfg.probing_bound, out=x)           # clip in place: np.clip costs ~4x more here
+            return np.maximum(x, -cfg.probing_bound, out=x)
         return self.rng.uniform(0.0, cfg.probing_bound, n)
 
     def _event(self, t, obs):
@@ -409,20 +411,27 @@ class EtADP(Controller):
         probing = t < cfg.probing_until
         if self._k:
             tau = self._tau
-            W_minus = self.W + tau * self.Wdot if tau else self.W
+            W = self.W
+            if tau:
+                W += tau * self.Wdot                              # W(t_k^-): the flow of eq. 35, integrated exactly
             dphi = phi - self._phi
             if probing and cfg.probing == "regressor":
-                dphi = dphi + self._draw(len(dphi))
-            delta = self._integral + float(W_minus @ dphi) + (Bb - self._Bb)
+                dphi += self._draw(len(dphi))
+            delta = self._integral + float(W @ dphi) + (Bb - self._Bb)
             norm = 1.0 + float(dphi @ dphi)
             gain = delta / (norm * norm)
-            self.W = W_minus - (cfg.alpha_2 * gain) * dphi
+            W -= (cfg.alpha_2 * gain) * dphi                      # eq. 34
             self.Wdot = (-cfg.alpha_1 * gain) * dphi
             dd = (self._D @ dphi).reshape(3, -1)
             M = self._M
-            M[:3] += tau * M[3:] - (cfg.alpha_2 * gain) * dd     # D W(t_k^+) = D W(t_k^-) - alpha_2 gain D dPhi
-            M[3:] = (-cfg.alpha_1 * gain) * dd
+            if tau:
+                M[:3] += tau * M[3:]
+            M[:3] -= (cfg.alpha_2 * gain) * dd                    # D W(t_k^+) = D W(t_k^-) - alpha_2 gain D dPhi
+            np.multiply(dd, -cfg.alpha_1 * gain, out=M[3:])
             self.last_delta = delta
+            if not math.isfinite(gain):
+                self.guard_nonfinite += 1
+                return math.nan, math.nan
         self._phi, self._Bb = phi, Bb
         self._k += 1
         self._tau = 0.0
@@ -460,8 +469,8 @@ class EtADP(Controller):
             self._P1 = (da, db, dc)
             self._q_es = (q0v, q0w, cth * da + sth * db, dc)
         u = self._held(obs)
-        check = u[0] + u[1] + float(self.W.sum()) + float(self.Wdot.sum()) + px + py + gc
-        if not math.isfinite(check):
+        # W(t_k^+) is finite when W(t_k^-), dPhi and the gain are; u and the gradient are checked here
+        if not math.isfinite(u[0] + u[1] + px + py + gc):
             self.guard_nonfinite += 1
             return math.nan, math.nan  # the engine ends the run "diverged" at this step
         return u
