@@ -16,7 +16,10 @@ Between events the critic flows (eq. 35) at the constant rate -alpha_1 dPhi delt
 and is materialised only at events: the per-step cost is scalar arithmetic on precomputed
 gradient-coefficient lists, never a numpy call.
 
-Choices the paper leaves open are config fields (see ``EtADP.Config``).
+Choices the paper leaves open are config fields (see ``EtADP.Config``). Fixed choices, documented here:
+the gradient in eqs. 33 and 36 is that of the held policy (weights of t_k^+ under ``hold_weights``);
+R_u in the residual is evaluated at the policy's held mismatch u_mm(t_k) (|u_mm| <= ubar, so R_u stays
+finite), not at u_held - u_ss(t); delta_k uses W(t_k^-) and drives both the jump and the following flow.
 
 Bases (23 terms, each zero at e = 0): the same 23 monomials -- all 16 of degree 2 and 3, the 6
 squares of the degree-2 monomials, and a b c^2 -- of either the error rotated into the reference
