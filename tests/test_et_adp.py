@@ -269,3 +269,57 @@ def test_paper_rows_through_the_cli(tmp_path, record_property):
         assert 1 <= int(float(row["updates"])) <= 20000
         for key in ("updates", "violated", "time_outside", "max_excursion", "min_margin"):
             record_property(f"{cid}.{key}", row[key])
+
+
+class _Recorder(EtADP):
+    """Keeps W(t_k^+) after every event."""
+
+    def _event(self, t, obs):
+        u = super()._event(t, obs)
+        self.history.append((t, self.W.copy()))
+        return u
+
+    def reset(self, problem, *, seed):
+        super().reset(problem, seed=seed)
+        self.history = []
+
+
+def test_critic_jump_and_flow_follow_eqs_34_35(scenario):
+    """Replay the first events from the trace with numpy: the integral Bellman residual over each
+    interval (rectangle rule), the jump of eq. 34 and the constant-rate flow of eq. 35."""
+    cfg = dict(cbf=False, basis="world_poly", probing="none")
+    ctrl = _Recorder(**cfg)
+    trace = simulate(ctrl, scenario, seed=2)
+    hist = ctrl.history
+    a1, a2, alpha, dt = 0.004, 0.08, 5.0, scenario.dt
+    ks = np.flatnonzero(trace.updated)[:30]
+    E = np.column_stack([trace.x[:, 0] - trace.x_ref[:, 0], trace.x[:, 1] - trace.x_ref[:, 1],
+                         np.remainder(trace.x[:, 2] - trace.x_ref[:, 2] + np.pi, 2 * np.pi) - np.pi])
+    uss = scenario.reference.feedforwards(trace.t[:-1])
+
+    def grad(W, e):  # d(W'Phi)/de by central differences
+        return np.array([(W @ basis_values(*(e + h)) - W @ basis_values(*(e - h))) / 2e-6
+                         for h in np.eye(3) * 1e-6])
+
+    W = hist[0][1]
+    Wdot = np.zeros(23)
+    for n in range(1, len(ks)):
+        k0, k1 = ks[n - 1], ks[n]
+        W_minus = W + (k1 - k0) * dt * Wdot
+        p = grad(W, E[k0])                               # gradient held since t_{k-1} (weights of t_{k-1}^+)
+        umm = trace.u_cmd[k0] - uss[k0]
+        Ru = float(actuator_penalty(umm[None, :], (5.0, 5.0))[0])
+        I = 0.0
+        for j in range(k0, k1):
+            e, th = E[j], trace.x[j, 2]
+            gp = np.array([math.cos(th) * p[0] + math.sin(th) * p[1], p[2]])
+            I += (e @ e + Ru - gp @ gp / (4 * alpha ** 2)) * dt
+        dphi = np.array(basis_values(*E[k1])) - np.array(basis_values(*E[k0]))
+        delta = I + W_minus @ dphi
+        gain = delta / (1 + dphi @ dphi) ** 2
+        W = W_minus - a2 * gain * dphi
+        Wdot = -a1 * gain * dphi
+        t_k, W_ctrl = hist[n]
+        assert t_k == pytest.approx(trace.t[k1])
+        np.testing.assert_allclose(W_ctrl, W, rtol=1e-6, atol=1e-9)
+    assert np.linalg.norm(W - hist[0][1]) > 1e-3  # the replayed updates are far above the tolerance
