@@ -2,11 +2,12 @@
 
 Run from the repository root:
 
-    python bench/reproduce.py [--out lanebench-results/reproduction] [--jobs N] [--doc docs/reproduction.md]
+    python bench/reproduce.py [--out lanebench-results/reproduction] [--jobs N] [--doc docs/reproduction.md] [--fresh]
 
 It runs (resuming finished runs in --out) the paper suite's et_adp rows over 10 seeds and the
 paper-ablations suite (10 seeds), draws Figs. 2-4 for seed 0 of both paper rows with
-`lanebench plot DIR --run ID`, and writes the Markdown report with its tables. Nothing in the
+`lanebench plot DIR --run ID`, and writes the Markdown report with its tables. Run ids hash the
+configuration, not the code: pass --fresh after changing the controller. Nothing in the
 report is typed by hand except the fixed prose; every number comes from the stored runs.
 """
 
@@ -112,6 +113,7 @@ ABLATION_TEXT = {
     "learning_off": "alpha_1 = alpha_2 = 0 (learning off)",
     "cbf_off_feedforward_continuous": "cbf = false, hold_feedforward = false",
     "cbf_off_learning_off": "cbf = false, learning off",
+    "alpha_2_perturbed": "alpha_2 * (1 + 1e-12) (sensitivity check)",
 }
 
 
@@ -144,6 +146,7 @@ def findings(p: pd.DataFrame, a: pd.DataFrame) -> str:
     ff, ff1 = median(a, "feedforward_continuous", "diag_events"), median(a, "cbf_off_feedforward_continuous", "diag_events")
     lo, lo1 = median(a, "learning_off", "diag_events"), median(a, "cbf_off_learning_off", "diag_events")
     geo_left, geo_rms = left(a, "lane_geometric"), median(a, "lane_geometric", "rms_pos")
+    h0, B0 = initial_barrier()
     return f"""\
 **Update counts.** The paper reports 3826 (scenario 1) and 7763 (scenario 2) updates. We measure a
 median of {e1:.0f} and {e2:.0f} over {SEEDS} seeds (seed 0: {s0.loc['et_adp', 'diag_events']:.0f} and
@@ -169,14 +172,15 @@ The seed is therefore the dominant factor in the count, which a single-seed pape
 
 **Lane keeping.** Without the CBF the robot leaves the lane in {l1}/{SEEDS} seeds (the paper: left, Fig. 2a)
 -- this agrees. With the CBF it leaves the lane in {l2}/{SEEDS} seeds; seed 0 {'keeps' if not s0.loc['et_adp_cbf', 'violated'] else 'leaves'}
-it, as the paper's Fig. 2b shows for its one run, but the claim "remains within the lane whenever the initial
+it, as the paper's Fig. 2b shows for its one run (the continuous-feedback row `adp_periodic` leaves it in
+{left(p, 'adp_periodic')}/{SEEDS} seeds, seed 0 {'included' if s0.loc['adp_periodic', 'violated'] else 'not included'}), but the claim "remains within the lane whenever the initial
 condition lies inside the safe set" does not hold across seeds here. The reason is structural and visible in
 the ablations: in either offset mode h_cbf depends on the position only, so G'(z) grad B_bound has a v component and no w component (relative degree 2 in w): the barrier can
 slow the robot down or speed it up, never turn it. `lane_geometric` (closest path point) keeps the lane in
 {SEEDS - geo_left}/{SEEDS} seeds, but only by letting the robot fall behind along the path (median RMS position error
 {geo_rms:.2f} m against {median(a, 'default', 'rms_pos'):.2f} m): in geometric mode being behind the reference
 costs no barrier. `guard_none` shows why a guard is needed at all: the paper's own x0 has h_cbf = 0 in paper
-mode (|e_lat| = r_hw at t = 0), B ~ 1e17 enters the first Bellman residual and the weights jump by orders of
+mode (|e_lat| = r_hw at t = 0: h_cbf(x0) = {h0:.2g} m in floating point), B = {B0:.2g} enters the first Bellman residual and the weights jump by orders of
 magnitude (median |W| {median(a, 'guard_none', 'diag_weight_norm'):.3g}), after which the threshold of eq. 36 is so large
 that almost no further event fires ({median(a, 'guard_none', 'diag_events'):.0f} events).
 
@@ -188,6 +192,17 @@ actuator command every step (actuator updates = 20,000) although feedback events
 events the inter-event integrals are long, the residuals large and the jumps of eq. 34 feed back on
 themselves: in the rows marked `diverged` the critic weights grow until the residual overflows (last
 delta = inf), and the guards end the run at the first non-finite value, see the `diverged` column)."""
+
+
+def initial_barrier() -> tuple[float, float]:
+    """h_cbf (paper mode) and B = k_p s / h at the paper's x0, as the controller evaluates them."""
+    from controllers.base import Problem
+    scenario = build_scenario(load_suite("paper").scenarios[0][1])
+    ctrl = controllers.make("et_adp")
+    ctrl.reset(Problem.from_scenario(scenario), seed=0)
+    h = ctrl._observe(0.0, tuple(scenario.x0))[12]
+    s = 0.5 + 0.5 * math.cos(math.pi * h / scenario.lane_half_width)
+    return h, ctrl.config.k_p * s / h
 
 
 def where(p: pd.DataFrame, cid: str, value: float) -> str:
@@ -209,6 +224,32 @@ def drift_ms(q: float = 50) -> float:
     return float(np.percentile(1e3 * gamma / rate, q))
 
 
+def sensitivity(a: pd.DataFrame) -> str:
+    """Per seed: default vs alpha_2 perturbed in the 12th digit."""
+    d = a[a.controller == "default"].set_index("seed")
+    g = a[a.controller == "alpha_2_perturbed"].set_index("seed").reindex(d.index)
+    kept = ~d["violated"].astype(bool)
+    changed = d["diag_events"] != g["diag_events"]
+    flips = int((d["violated"].astype(bool) != g["violated"].astype(bool)).sum())
+    rel = (g["diag_events"] / d["diag_events"] - 1).abs()
+    n_kept, n_left = int((changed & kept).sum()), int((changed & ~kept).sum())
+    if n_left and not n_kept and not flips:
+        verdict = ("Runs that leave the lane are chaotic: their event counts (and so the seed ranges above) "
+                   "are not reproducible beyond the rounding of the arithmetic, while the lane verdicts and the "
+                   "runs that stay in the lane are stable. Medians and lane counts are the robust summary.")
+    elif not changed.any():
+        verdict = "No seed moved: the per-seed numbers above are stable at this level."
+    else:
+        verdict = ("Event counts and outcomes move under perturbations of rounding size; read the seed ranges "
+                   "as spreads, not as reproducible per-seed values.")
+    fmt = lambda v: "–" if pd.isna(v) else f"{100 * v:.3g} %"  # noqa: E731
+    return (f"**Sensitivity to rounding.** Changing alpha_2 in the 12th digit (`alpha_2_perturbed`) changes the "
+            f"event count in {int(changed.sum())}/{len(d)} seeds: in {n_kept} of the {int(kept.sum())} seeds that "
+            f"keep the lane and in {n_left} of the {int((~kept).sum())} that leave it (largest relative change "
+            f"{fmt(rel[kept].max())} among the former, {fmt(rel[~kept].max())} among the latter); the lane "
+            f"verdict flips in {flips} seeds. {verdict}")
+
+
 def others(a: pd.DataFrame) -> str:
     base = median(a, "default", "diag_events")
     parts = []
@@ -224,11 +265,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("lanebench-results/reproduction"))
     ap.add_argument("--doc", type=Path, default=Path("docs/reproduction.md"))
     ap.add_argument("--jobs", type=int, default=None)
+    ap.add_argument("--fresh", action="store_true", help="rerun every run instead of resuming (after a code change)")
     args = ap.parse_args()
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     paper_dir, abl_dir = args.out / "paper", args.out / "ablations"
-    run_suite(load_suite("paper", seeds=SEEDS), paper_dir, jobs=args.jobs, only=PAPER_ROWS)
-    run_suite(load_suite("paper-ablations"), abl_dir, jobs=args.jobs)
+    run_suite(load_suite("paper", seeds=SEEDS), paper_dir, jobs=args.jobs, only=PAPER_ROWS, fresh=args.fresh)
+    run_suite(load_suite("paper-ablations"), abl_dir, jobs=args.jobs, fresh=args.fresh)
     ids = {r.controller_id: r.run_id for r in load_suite("paper", seeds=SEEDS).runs()
            if r.controller_id in PAPER_ROWS and r.seed == 0}
     p = frame([r for r in read_runs(paper_dir) if r["run_id"] in
@@ -277,6 +319,8 @@ Median [min–max] over seeds 0–{SEEDS - 1}. Lane safety is judged on the geom
 
 {paper_table(p)}
 {findings(p, a)}
+
+{sensitivity(a)}
 
 ## Ablations (one choice at a time around the defaults, {SEEDS} seeds each)
 
