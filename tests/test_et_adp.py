@@ -323,3 +323,17 @@ def test_critic_jump_and_flow_follow_eqs_34_35(scenario):
         assert t_k == pytest.approx(trace.t[k1])
         np.testing.assert_allclose(W_ctrl, W, rtol=1e-6, atol=1e-9)
     assert np.linalg.norm(W - hist[0][1]) > 1e-3  # the replayed updates are far above the tolerance
+
+
+def test_ablation_suite_varies_every_open_choice():
+    suite = load_suite("paper-ablations")
+    assert len(suite.seeds) == 10
+    defaults = controllers.make("et_adp").resolved()
+    varied = set()
+    for cid, spec in suite.controllers:
+        assert spec["kind"] == "et_adp"
+        diff = {k for k in defaults if spec.get(k) != defaults[k]}
+        assert len(diff) <= 2, (cid, diff)
+        varied |= diff
+    assert {"basis", "probing", "probing_dist", "hold_feedforward", "hold_weights", "threshold_G", "lane_mode",
+            "barrier_guard", "h_min", "cbf", "alpha_1", "alpha_2"} <= varied
