@@ -333,7 +333,8 @@ def test_ablation_suite_varies_every_open_choice():
     for cid, spec in suite.controllers:
         assert spec["kind"] == "et_adp"
         diff = {k for k in defaults if spec.get(k) != defaults[k]}
-        assert len(diff) <= 2, (cid, diff)
+        assert len(diff - {"cbf"} - ({"alpha_1", "alpha_2"} if diff >= {"alpha_1", "alpha_2"} else set())) <= 1, \
+            (cid, diff)  # one choice at a time (learning off = both gains; cbf = false rows repeat one)
         varied |= diff
     assert {"basis", "probing", "probing_dist", "hold_feedforward", "hold_weights", "threshold_G", "lane_mode",
             "barrier_guard", "h_min", "cbf", "alpha_1", "alpha_2"} <= varied
