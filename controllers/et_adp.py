@@ -107,11 +107,11 @@ def schedule(h: float, r_hw: float) -> tuple[float, float]:
     return 0.5 + 0.5 * math.cos(k * h), -0.5 * k * math.sin(k * h)
 
 
-def bounded_barrier(h: float, r_hw: float, k_p: float, c: float) -> tuple[float, float]:
-    """B_bound = k_p s(h) / (h + c) (eq. 28) and dB_bound/dh [1/m]."""
+def bounded_barrier(h: float, r_hw: float, k_p: float, c: float) -> tuple[float, float, float]:
+    """(s(h), B_bound = k_p s(h) / (h + c) (eq. 28), dB_bound/dh [1/m])."""
     s, ds = schedule(h, r_hw)
     den = h + c
-    return k_p * s / den, k_p * (ds * den - s) / (den * den)
+    return s, k_p * s / den, k_p * (ds * den - s) / (den * den)
 
 
 @register("et_adp")
@@ -227,7 +227,6 @@ class EtADP(Controller):
         self._gamma2 = cfg.gamma * cfg.gamma
         self._inv4a4, self._inv4a2 = 1.0 / (4.0 * cfg.alpha ** 4), 1.0 / (4.0 * cfg.alpha ** 2)
         self._kv, self._kw = 1.0 / (2.0 * self.ubar[0] * cfg.R[0]), 1.0 / (2.0 * self.ubar[1] * cfg.R[1])
-        self._pi_r = math.pi / self.r_hw
         self._drift_time = problem.horizon - 5.0
         W0 = (np.array(cfg.initial_weights, dtype=float) if cfg.initial_weights is not None
               else self.rng.uniform(0.0, 1.0, len(BASIS_EXPONENTS)))
@@ -258,19 +257,13 @@ class EtADP(Controller):
         return xd, yd, thd, math.cos(thd), math.sin(thd), vd, wd
 
     # --- per-step evaluation -------------------------------------------------------------------
-    def _lateral(self, x, dx, dy, cd, sd) -> tuple[float, float, float]:
-        """(h_cbf [m], grad_p h_cbf): the lane margin r_hw - |e_lat| and its gradient (world frame)."""
-        if self.config.lane_mode == "paper":
-            e_lat = -sd * dx + cd * dy                      # n(theta_d)'(p - p_d)
-            nx, ny = -sd, cd
-        else:
-            s = self._closest(x[0], x[1])
-            px, py, tx, ty, _, _ = self._reference._curve(s, math)
-            norm = math.hypot(tx, ty)
-            nx, ny = -ty / norm, tx / norm                  # normal at the closest point (envelope theorem)
-            e_lat = nx * (x[0] - px) + ny * (x[1] - py)
-        sgn = 1.0 if e_lat > 0 else -1.0 if e_lat < 0 else 0.0
-        return self.r_hw - abs(e_lat), -sgn * nx, -sgn * ny
+    def _geometric_lateral(self, x) -> tuple[float, float]:
+        """(e_lat [m], unit normal) at the closest path point: the lane_mode = geometric offset."""
+        s = self._closest(x[0], x[1])
+        px, py, tx, ty, _, _ = self._reference._curve(s, math)
+        norm = math.hypot(tx, ty)
+        nx, ny = -ty / norm, tx / norm                  # normal at the closest point (envelope theorem)
+        return nx * (x[0] - px) + ny * (x[1] - py), (nx, ny)
 
     def _closest(self, px: float, py: float) -> float:
         """Closest path parameter by Newton on t'(c(s) - p) = 0, warm-started from the last step."""
@@ -307,19 +300,13 @@ class EtADP(Controller):
         m = grad_monomials(a, b, eth)
         if self._cbf:
             if self._paper_lane:
-                e_lat = -sd * dx + cd * dy                        # n(theta_d)'(p - p_d)
-                h = self.r_hw - abs(e_lat)
-                hx, hy = (sd, -cd) if e_lat > 0 else (-sd, cd) if e_lat < 0 else (0.0, 0.0)
+                e_lat, (nx, ny) = -sd * dx + cd * dy, (-sd, cd)  # n(theta_d)'(p - p_d)
             else:
-                h, hx, hy = self._lateral(x, dx, dy, cd, sd)
+                e_lat, (nx, ny) = self._geometric_lateral(x)
+            h = self.r_hw - abs(e_lat)
+            hx, hy = (-nx, -ny) if e_lat > 0 else (nx, ny) if e_lat < 0 else (0.0, 0.0)  # grad_p h
             hv = cth * hx + sth * hy                              # G'(z) grad h (v channel only)
-            cfg = self.config
-            kh = self._pi_r * h                                   # inline schedule() and bounded_barrier()
-            s = 0.5 + 0.5 * math.cos(kh)
-            ds = -0.5 * self._pi_r * math.sin(kh)
-            den = h + cfg.c
-            Bb = cfg.k_p * s / den
-            dBb = cfg.k_p * (ds * den - s) / (den * den)
+            s, Bb, dBb = bounded_barrier(h, self.r_hw, self.config.k_p, self.config.c)
         else:
             h = hx = hy = hv = Bb = dBb = s = 0.0
         self._obs_t, self._obs_x = t, x

@@ -70,8 +70,8 @@ def test_basis_gradient_matches_finite_differences():
 
 def test_bounded_barrier_derivative_matches_finite_differences():
     for h in (-0.1, 0.0, 0.03, 0.1, 0.19, 0.2):
-        _, d = bounded_barrier(h, 0.2, 3.5, 1.0)
-        fd = (bounded_barrier(h + 1e-7, 0.2, 3.5, 1.0)[0] - bounded_barrier(h - 1e-7, 0.2, 3.5, 1.0)[0]) / 2e-7
+        _, _, d = bounded_barrier(h, 0.2, 3.5, 1.0)
+        fd = (bounded_barrier(h + 1e-7, 0.2, 3.5, 1.0)[1] - bounded_barrier(h - 1e-7, 0.2, 3.5, 1.0)[1]) / 2e-7
         assert d == pytest.approx(fd, rel=1e-6, abs=1e-7)
 
 
