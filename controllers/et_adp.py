@@ -257,7 +257,7 @@ class EtADP(Controller):
         return xd, yd, thd, math.cos(thd), math.sin(thd), vd, wd
 
     # --- per-step evaluation -------------------------------------------------------------------
-    def _geometric_lateral(self, x) -> tuple[float, float]:
+    def _geometric_lateral(self, x) -> tuple[float, tuple[float, float]]:
         """(e_lat [m], unit normal) at the closest path point: the lane_mode = geometric offset."""
         s = self._closest(x[0], x[1])
         px, py, tx, ty, _, _ = self._reference._curve(s, math)
