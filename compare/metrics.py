@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.special import xlogy
 
 from compare.simulate import Trace
 from plants import Scenario
@@ -27,15 +28,16 @@ def tracking_error(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
 
 
 def actuator_penalty(u_mm: np.ndarray, ubar, r=(1.0, 1.0)) -> np.ndarray:
-    """R_u(u_mm) of eq. 17 in closed form, per row of u_mm (n, 2); inf where |u_i| >= ubar_i.
+    """R_u(u_mm) of eq. 17 in closed form, per row of u_mm (n, 2); inf where |u_i| > ubar_i.
 
-    R_u = 2 sum_i r_i ubar_i [u_i atanh(u_i / ubar_i) + (ubar_i / 2) ln(1 - u_i^2 / ubar_i^2)].
+    2 r ubar int_0^u atanh(s / ubar) ds = r ubar^2 [(1 + z) ln(1 + z) + (1 - z) ln(1 - z)], z = u / ubar,
+    which is finite (2 ln 2 r ubar^2) at |u| = ubar itself.
     """
     ubar = np.asarray(ubar, dtype=float)
     z = u_mm / ubar
-    inside = np.abs(z) < 1
+    inside = np.abs(z) <= 1
     zc = np.where(inside, z, 0.0)
-    terms = 2 * np.asarray(r) * ubar * (u_mm * np.arctanh(zc) + 0.5 * ubar * np.log1p(-zc * zc))
+    terms = np.asarray(r) * ubar ** 2 * (xlogy(1 + zc, 1 + zc) + xlogy(1 - zc, 1 - zc))
     return np.where(inside, terms, np.inf).sum(axis=1)
 
 

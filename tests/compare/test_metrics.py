@@ -64,6 +64,8 @@ def test_actuator_penalty_closed_form_matches_quadrature_of_eq17(u):
 
 
 def test_penalties_are_infinite_outside_their_domains():
-    assert actuator_penalty(np.array([[5.0, 0.0]]), [5.0, 5.0])[0] == math.inf
+    assert actuator_penalty(np.array([[5.0001, 0.0]]), [5.0, 5.0])[0] == math.inf
+    # at |u| = ubar the integral of eq. 17 converges: 2 r ubar int_0^1 ubar atanh(z) dz = 2 ln 2 r ubar^2
+    assert actuator_penalty(np.array([[-5.0, 0.0]]), [5.0, 5.0], (2.0, 1.0))[0] == pytest.approx(2 * math.log(2) * 2 * 25)
     assert barrier_penalty(np.array([0.0, -0.1]), 0.2).tolist() == [math.inf, math.inf]
     assert barrier_penalty(np.array([0.2]), 0.2)[0] == pytest.approx(0.0, abs=1e-12)
