@@ -20,6 +20,7 @@ ENTRY_POINT_GROUP = "lanebench.controllers"
 
 _BUILTINS = {
     "lqr": "controllers.lqr:LQR",
+    "cbf_qp": "controllers.cbf_qp:CBFQP",
 }
 _REGISTERED: dict[str, type] = {}
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")

@@ -1,0 +1,404 @@
+"""CBF-QP lane-keeping safety filter around any registered nominal controller (OSQP).
+
+At each update the nominal input u_nom is replaced by the solution of
+
+    min_{u, delta}  ||u - u_nom||^2_H + rho delta^2 + rho_1 delta
+    s.t.            L_g h(x) u + delta >= -eta(h(x)) - dh/dt|_{u=0}     (CBF condition, eq. 12)
+                    u_min <= u <= u_max,  delta >= 0                    (actuator box, eq. 13)
+
+with H = diag(H), rho = ``slack_weight`` and rho_1 = ``slack_linear``; rho = 0 makes the row
+hard (delta = 0). The linear price keeps delta exactly 0 while the row's multiplier is below
+rho_1, and it keeps the slack's bound active at delta = 0, so OSQP's polish always has an
+active set (with none, OSQP 1.1.3 prints "Polishing not needed" to stdout at every such step,
+whatever ``verbose`` says). A price that is linear only (rho = 0, rho_1 large) makes OSQP's ADMM
+converge slowly (hundreds of iterations, max_iter hit on the paper scenario): hence both.
+Lane barriers (DESIGN.md, "Lateral offset"):
+
+``lookahead`` (default, sound): h_l = r_hw - l - |d(p_l)|, p_l = p + l (cos th, sin th), d the
+  signed geometric offset of p_l (closest path point s*). The distance from p to the path is
+  at most l + |d(p_l)|, so h_l >= 0 implies the robot is in the geometric lane. Since
+  t(s*)'(c(s*) - p_l) = 0, d' = n(s*)' p_l' with p_l' = v (cos th, sin th) + l w (-sin th, cos th):
+  both v and w appear in L_g h_l, and L_f h_l = 0, dh_l/dt = 0 (time-invariant barrier).
+``paper``: h = r_hw - |e_lat|, e_lat = n_d(t)'(p - p_d(t)) (the paper's d_proj), with
+  e_lat' = v sin(th - th_d) - w_d e_lon. The angular rate w does not appear (relative degree 2
+  in w): L_g h = (-sgn(e_lat) sin(th - th_d), 0), so this filter can only act through v.
+
+eta(h) = lam h ("linear", lam [1/s]) or lam h^3 ("cubic", lam [1/(m^2 s)]). |d| is not
+differentiable at d = 0; there sgn(0) = +1 is used (h is at its maximum, the row is slack).
+
+Every result is checked: x is read only when the solver reports solved, then the box and the
+CBF row are verified within ``tol``; NaN/Inf in the data is caught before the solve
+(``QPDataError`` naming the term). Any failure applies ``fallback`` and is counted in
+``diagnostics()``, with one warning per cause and run.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+
+from controllers.base import Controller, Problem
+from controllers.registry import make, register
+from plants.errors import ConfigError, LanebenchError, UnknownNameError
+
+_NEWTON_ITERS = 6  # local closest-point Newton steps before falling back to the global search
+_NEWTON_TOL = 1e-10  # [m] converged when the Newton step moves the foot point less than this
+
+
+class QPDataError(LanebenchError, ValueError):
+    """NaN or Inf in the filter's QP data; the message names the term."""
+
+
+def _bad(term: str, value) -> QPDataError:
+    return QPDataError(f"non-finite {term} = {value!r}")
+
+
+class HalfspaceBoxQP:
+    """min ||u - u_nom||^2_H + rho delta^2 + rho_1 delta  s.t.  a'u + delta >= b,  lo <= u <= hi,  delta >= 0.
+
+    u = (v, w); H: diagonal weights (2,); rho: slack_weight (0: hard row, delta = 0); rho_1: slack_linear.
+    ``P_delta`` and ``q_delta`` are the slack's entries of 0.5 z'Pz + q'z: with a hard row delta is
+    pinned to 0 and given unit curvature, so P stays positive definite for every backend.
+    ``solve`` returns (status, (v, w, delta) or None, iterations); v, w are returned clipped
+    into the box after the box, delta's bounds and the row passed the check within ``tol``
+    (relative to 1 + |bound| for the box and the row, absolute for delta). Subclasses implement ``_solve`` for one backend.
+    """
+
+    def __init__(self, H, lower, upper, slack_weight: float, slack_linear: float, tol: float):
+        self.H = (float(H[0]), float(H[1]))
+        self.lo = (float(lower[0]), float(lower[1]))
+        self.hi = (float(upper[0]), float(upper[1]))
+        self.rho = float(slack_weight)
+        self.P_delta = 2.0 * self.rho if self.rho > 0 else 2.0
+        self.q_delta = float(slack_linear) if self.rho > 0 else 0.0
+        self.delta_max = np.inf if self.rho > 0 else 0.0
+        self.tol = tol = float(tol)
+        self._box_tol = tuple(x - tol * (1.0 + abs(x)) for x in self.lo) + tuple(x + tol * (1.0 + abs(x)) for x in self.hi)
+
+    def solve(self, u_nom, a, b) -> tuple[str, tuple[float, float, float] | None, int]:
+        """Solve for u_nom = (v, w), CBF row a = (a_v, a_w) and bound b; raises QPDataError on NaN/Inf."""
+        if not math.isfinite(u_nom[0] + u_nom[1] + a[0] + a[1] + b):  # one test on the hot path
+            for term, value in (("u_nom", u_nom[0]), ("u_nom", u_nom[1]), ("L_g h (CBF row)", a[0]),
+                                ("L_g h (CBF row)", a[1]), ("CBF bound b = -eta(h) - dh/dt", b)):
+                if not math.isfinite(value):
+                    raise _bad(term, value)
+        status, z, iters = self._solve(u_nom, a, b)
+        if status != "solved":
+            return status, None, iters
+        v, w, delta = z
+        tol = self.tol
+        lv, lw, hv, hw = self._box_tol
+        if not (lv <= v <= hv and lw <= w <= hw and -tol <= delta <= self.delta_max + tol
+                and a[0] * v + a[1] * w + delta >= b - tol * (1.0 + abs(b))):  # False for NaN too
+            return "check_failed", None, iters
+        (lv, lw), (hv, hw) = self.lo, self.hi
+        v = lv if v < lv else hv if v > hv else v
+        w = lw if w < lw else hw if w > hw else w
+        return "solved", (v, w, delta if delta > 0.0 else 0.0), iters
+
+    def _solve(self, u_nom, a, b):
+        raise NotImplementedError
+
+
+class OSQPCore(HalfspaceBoxQP):
+    """The QP on one OSQP instance set up once; each solve updates q, A's data and l, warm-started.
+
+    z = (v, w, delta); rows: 0 CBF (a_v, a_w, 1), 1 v box, 2 w box, 3 delta >= 0 (<= 0 when hard).
+    A is built in CSC from an explicit pattern so that a_v = 0 or a_w = 0 keeps its slot.
+    """
+
+    def __init__(self, H, lower, upper, slack_weight, slack_linear, tol, *, eps_abs=1e-6, eps_rel=1e-6,
+                 max_iter=4000):
+        super().__init__(H, lower, upper, slack_weight, slack_linear, tol)
+        import osqp  # heavy; imported when a filter is built, not with the registry
+
+        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
+        P = sp.csc_matrix((np.array([2.0 * self.H[0], 2.0 * self.H[1], self.P_delta]), np.array([0, 1, 2]),
+                           np.array([0, 1, 2, 3])), shape=(3, 3))
+        # column-major data: col v -> rows (0, 1), col w -> rows (0, 2), col delta -> rows (0, 3)
+        self._Ax = np.array([0.0, 1.0, 0.0, 1.0, 1.0, 1.0])
+        A = sp.csc_matrix((self._Ax.copy(), np.array([0, 1, 0, 2, 0, 3]), np.array([0, 2, 4, 6])), shape=(4, 3))
+        self._q = np.array([0.0, 0.0, self.q_delta])
+        self._l = np.array([-np.inf, self.lo[0], self.lo[1], 0.0])
+        u = np.array([np.inf, self.hi[0], self.hi[1], self.delta_max])
+        self._prob = osqp.OSQP()
+        self._prob.setup(P, self._q, A, self._l, u, warm_starting=True, polishing=True, verbose=False,
+                         eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter)
+
+    def _solve(self, u_nom, a, b):
+        q, Ax, l = self._q, self._Ax, self._l
+        q[0] = -2.0 * self.H[0] * u_nom[0]
+        q[1] = -2.0 * self.H[1] * u_nom[1]
+        Ax[0] = a[0]
+        Ax[2] = a[1]
+        l[0] = b
+        self._prob.update(q=q, Ax=Ax, l=l)
+        res = self._prob.solve(raise_error=False)
+        info = res.info
+        if info.status_val != self._solved:
+            return info.status, None, info.iter
+        return "solved", tuple(res.x.tolist()), info.iter
+
+
+class QpsolversCore(HalfspaceBoxQP):
+    """The same QP through ``qpsolvers.solve_problem`` with any installed backend (a cross-check:
+    a fresh problem every call, no warm start)."""
+
+    def __init__(self, H, lower, upper, slack_weight, slack_linear, tol, *, backend: str, eps_abs=1e-6,
+                 eps_rel=1e-6, max_iter=4000):
+        super().__init__(H, lower, upper, slack_weight, slack_linear, tol)
+        import qpsolvers
+
+        self._qpsolvers = qpsolvers
+        self.backend = backend
+        self._P = np.diag([2.0 * self.H[0], 2.0 * self.H[1], self.P_delta])
+        self._lb = np.array([self.lo[0], self.lo[1], 0.0])
+        self._ub = np.array([self.hi[0], self.hi[1], self.delta_max])
+        self._opts = ({"eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter, "polishing": True,
+                       "raise_error": False} if backend == "osqp" else {})
+
+    def _solve(self, u_nom, a, b):
+        q = np.array([-2.0 * self.H[0] * u_nom[0], -2.0 * self.H[1] * u_nom[1], self.q_delta])
+        problem = self._qpsolvers.Problem(self._P, q, np.array([[-a[0], -a[1], -1.0]]), np.array([-b]),
+                                          lb=self._lb, ub=self._ub)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a failure is reported through `found` and counted
+            sol = self._qpsolvers.solve_problem(problem, solver=self.backend, **self._opts)
+        info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
+        iters = int(getattr(info, "iter", 0))
+        if not sol.found or sol.x is None:
+            return f"{self.backend}_failed", None, iters
+        return "solved", tuple(np.asarray(sol.x, dtype=float).tolist()), iters
+
+
+def _status_key(status: str) -> str:
+    return "status_" + re.sub(r"[^a-z0-9]+", "_", status.lower()).strip("_")
+
+
+@register("cbf_qp")
+class CBFQP(Controller):
+    """u = argmin ||u - u_nom||^2_H s.t. the lane CBF condition and the actuator box (see module doc)."""
+
+    @dataclass(frozen=True)
+    class Config:
+        """nominal: registry name of the wrapped controller; nominal_params: its config keys (stored
+        resolved, every default filled in; its trigger is ignored: the filter's trigger decides).
+        barrier: lookahead (sound) | paper (acts through v only). lookahead: l [m], 0 < l < r_hw.
+        eta: linear (lam h) | cubic (lam h^3); lam: its gain [1/s] or [1/(m^2 s)].
+        H: diagonal input weights (v, w). slack_weight: rho, quadratic price of the CBF slack (0: hard
+        row); slack_linear: rho_1, its linear price.
+        fallback: input on a failed solve: nominal_clipped | brake (0 clipped to the box) |
+        previous (last solved input; brake before the first). solver: osqp | qpsolvers:<backend>.
+        eps_abs, eps_rel, max_iter: OSQP settings. tol: post-solve check tolerance (relative to
+        1 + |bound|)."""
+
+        nominal: str = "lqr"
+        nominal_params: dict = field(default_factory=dict)
+        barrier: Literal["lookahead", "paper"] = "lookahead"
+        lookahead: float = 0.05
+        eta: Literal["linear", "cubic"] = "linear"
+        lam: float = 5.0
+        H: tuple[float, float] = (1.0, 1.0)
+        slack_weight: float = 1e4
+        slack_linear: float = 1.0
+        fallback: Literal["nominal_clipped", "brake", "previous"] = "nominal_clipped"
+        solver: str = "osqp"
+        eps_abs: float = 1e-6
+        eps_rel: float = 1e-6
+        max_iter: int = 4000
+        tol: float = 1e-5
+
+        def __post_init__(self):
+            for name in ("lookahead", "lam", "eps_abs", "eps_rel", "tol"):
+                if getattr(self, name) <= 0:
+                    raise ConfigError(name, getattr(self, name), "must be positive")
+            if min(self.H) <= 0:
+                raise ConfigError("H", list(self.H), "both weights must be positive")
+            if self.slack_weight < 0:
+                raise ConfigError("slack_weight", self.slack_weight, "must be >= 0 (0 = hard CBF row)")
+            if self.slack_linear < 0:
+                raise ConfigError("slack_linear", self.slack_linear, "must be >= 0")
+            if self.max_iter < 1:
+                raise ConfigError("max_iter", self.max_iter, "must be at least 1")
+            if self.solver != "osqp":
+                backend = self.solver.partition("qpsolvers:")[2]
+                if not self.solver.startswith("qpsolvers:") or not backend:
+                    raise ConfigError("solver", self.solver, "must be 'osqp' or 'qpsolvers:<backend>'")
+                import qpsolvers
+
+                if backend not in qpsolvers.available_solvers:
+                    raise ConfigError("solver", self.solver, "qpsolvers backend not installed; installed: "
+                                      + ", ".join(qpsolvers.available_solvers))
+            object.__setattr__(self, "nominal_params", _resolve_nominal(self.nominal, self.nominal_params))
+
+    def reset(self, problem: Problem, *, seed: int) -> None:
+        super().reset(problem, seed=seed)
+        cfg = self.config
+        r_hw = problem.lane.half_width
+        if cfg.barrier == "lookahead" and cfg.lookahead >= r_hw:
+            raise ConfigError("lookahead", cfg.lookahead, f"must be below the lane half-width r_hw = {r_hw} m")
+        self._nominal = make(cfg.nominal, **cfg.nominal_params)
+        self._nominal.reset(problem, seed=seed)
+        lim = problem.limits
+        args = (cfg.H, (lim.v_min, lim.w_min), (lim.v_max, lim.w_max), cfg.slack_weight, cfg.slack_linear, cfg.tol)
+        opts = {"eps_abs": cfg.eps_abs, "eps_rel": cfg.eps_rel, "max_iter": cfg.max_iter}
+        if cfg.solver == "osqp":
+            self._qp = OSQPCore(*args, **opts)
+        else:
+            self._qp = QpsolversCore(*args, backend=cfg.solver.partition(":")[2], **opts)
+        self._ref, self._r_hw, self._limits = problem.reference, r_hw, lim
+        self._l = cfg.lookahead
+        self._cubic, self._lam, self._tol = cfg.eta == "cubic", cfg.lam, cfg.tol
+        self._status_keys: dict[str, str] = {}
+        self._barrier = self._lookahead_barrier if cfg.barrier == "lookahead" else self._paper_barrier
+        self._s = None  # closest-point hint [s] for the look-ahead point
+        self._prev = None
+        self._warned: set[str] = set()
+        self._counts = {"solves": 0, "status_solved": 0, "modified": 0, "slack_used": 0, "global_projections": 0,
+                        "fail_nonfinite": 0, "fail_status": 0, "fail_check": 0,
+                        "fallback_nominal_clipped": 0, "fallback_brake": 0, "fallback_previous": 0}
+        self._iters, self._iter_max, self._slack_max, self._h_min = 0, 0, 0.0, math.inf
+
+    # --- barriers: (h, L_g h [v], L_g h [w], dh/dt at u = 0) ------------------------------------
+    def barrier(self, t: float, x) -> tuple[float, float, float, float]:
+        """(h [m], L_g h = (dh/dv [s], dh/dw [m s/rad]) , L_f h + dh/dt [m/s]) at time t [s], state x."""
+        return self._barrier(t, x)
+
+    def _lookahead_barrier(self, t, x):
+        l = self._l
+        c, s = math.cos(x[2]), math.sin(x[2])
+        px, py = x[0] + l * c, x[1] + l * s
+        cx, cy, tx, ty = self._project(px, py)
+        d = -ty * (px - cx) + tx * (py - cy)
+        sg = 1.0 if d >= 0.0 else -1.0
+        # dh/dt = -sgn(d) n' p_l',  n = (-ty, tx),  p_l' = v (c, s) + l w (-s, c)
+        return self._r_hw - l - abs(d), -sg * (tx * s - ty * c), -sg * l * (tx * c + ty * s), 0.0
+
+    def _paper_barrier(self, t, x):
+        ref = self._ref
+        xd, yd, thd = ref.state(t)
+        w_d = ref.feedforward(t)[1]
+        cd, sd = math.cos(thd), math.sin(thd)
+        ex, ey = x[0] - xd, x[1] - yd
+        e_lat = -sd * ex + cd * ey
+        sg = 1.0 if e_lat >= 0.0 else -1.0
+        # h' = -sgn(e_lat) (v sin(th - th_d) - w_d e_lon): no w term
+        return self._r_hw - abs(e_lat), -sg * math.sin(x[2] - thd), 0.0, sg * w_d * (cd * ex + sd * ey)
+
+    def _project(self, px: float, py: float) -> tuple[float, float, float, float]:
+        """Closest path point to (px, py): (c_x, c_y, t_x, t_y) at s*. Newton on c'(s)'(c(s) - p) = 0
+        from the previous s*; the global ``Reference.closest`` when there is no hint, Newton fails
+        or stalls, or the point is farther than r_hw from the path (a local foot may be the wrong branch)."""
+        curve, s = self._ref._curve, self._s
+        if s is not None and math.isfinite(s):
+            for _ in range(_NEWTON_ITERS):
+                cx, cy, dx, dy, ddx, ddy = curve(s, math)
+                rx, ry = cx - px, cy - py
+                speed2 = dx * dx + dy * dy
+                hess = speed2 + ddx * rx + ddy * ry
+                if not hess > 0.0:
+                    break
+                step = (dx * rx + dy * ry) / hess
+                if abs(step) * math.sqrt(speed2) < _NEWTON_TOL:
+                    if rx * rx + ry * ry > self._r_hw * self._r_hw:
+                        break
+                    self._s = s
+                    speed = math.sqrt(speed2)
+                    return cx, cy, dx / speed, dy / speed
+                s -= step
+        self._counts["global_projections"] += 1
+        s = self._ref.closest((px, py))
+        self._s = s
+        cx, cy, dx, dy, _, _ = curve(s, math)
+        speed = math.hypot(dx, dy)
+        return cx, cy, dx / speed, dy / speed
+
+    # --- the filter -----------------------------------------------------------------------------
+    def update(self, t, x):
+        u = self._nominal.sample(t, x)
+        return self.filter_input(t, x, (float(u[0]), float(u[1])))
+
+    def filter_input(self, t: float, x, u_nom) -> np.ndarray:
+        """The filtered input (v [m/s], w [rad/s]) for the nominal input u_nom at time t [s], state x."""
+        counts = self._counts
+        counts["solves"] += 1
+        try:
+            if not math.isfinite(x[0] + x[1] + x[2]):
+                raise _bad("x (measured state)", tuple(x))
+            h, a_v, a_w, dh0 = self._barrier(t, x)
+            if not math.isfinite(h):
+                raise _bad("h (barrier)", h)
+            eta = self._lam * (h * h * h if self._cubic else h)
+            status, z, iters = self._qp.solve(u_nom, (a_v, a_w), -eta - dh0)
+        except QPDataError as exc:
+            return self._fallback(u_nom, "fail_nonfinite", str(exc))
+        key = self._status_keys.get(status) or self._status_keys.setdefault(status, _status_key(status))
+        counts[key] = counts.get(key, 0) + 1
+        self._iters += iters
+        if iters > self._iter_max:
+            self._iter_max = iters
+        if h < self._h_min:
+            self._h_min = h
+        if z is None:
+            cause = "fail_check" if status == "check_failed" else "fail_status"
+            return self._fallback(u_nom, cause, f"QP {status} at t = {t:.6g} s")
+        v, w, delta = z
+        if delta > self._tol:
+            counts["slack_used"] += 1
+            if delta > self._slack_max:
+                self._slack_max = delta
+        vc, wc = self._limits.clip(u_nom[0], u_nom[1])
+        if abs(v - vc) + abs(w - wc) > 1e-9:
+            counts["modified"] += 1
+        self._prev = (v, w)
+        return np.array([v, w])
+
+    def _fallback(self, u_nom, cause: str, message: str) -> np.ndarray:
+        self._counts[cause] += 1
+        kind = self.config.fallback
+        if kind == "previous" and self._prev is not None:
+            u = self._prev
+        elif kind == "nominal_clipped" and math.isfinite(u_nom[0]) and math.isfinite(u_nom[1]):
+            u = self._limits.clip(*u_nom)
+        else:
+            kind = "brake"
+            u = self._limits.clip(0.0, 0.0)
+        self._counts["fallback_" + kind] += 1
+        if cause not in self._warned:
+            self._warned.add(cause)
+            warnings.warn(f"cbf_qp: {message}; applied fallback {kind!r} (counted in diagnostics, "
+                          "further warnings of this kind suppressed for this run)", RuntimeWarning, stacklevel=2)
+        return np.array(u, dtype=float)
+
+    def advance(self, t, x, u_applied, dt):
+        self._nominal.advance(t, x, u_applied, dt)
+
+    def diagnostics(self) -> dict[str, float]:
+        n = self._counts["solves"] - self._counts["fail_nonfinite"]
+        out = {k: float(v) for k, v in self._counts.items()}
+        out.update(iter_mean=self._iters / n if n else math.nan, iter_max=float(self._iter_max),
+                   slack_max=self._slack_max, h_min=self._h_min)
+        out.update({f"nominal_{k}": float(v) for k, v in self._nominal.diagnostics().items()})
+        return out
+
+
+def _resolve_nominal(name: str, params: dict) -> dict:
+    """The nominal's config keys with every default filled in; ConfigError naming the field if bad."""
+    if "trigger" in params:
+        raise ConfigError("nominal_params.trigger", params["trigger"],
+                          "the nominal is sampled whenever the filter updates; set the filter's trigger instead")
+    try:
+        spec = make(name, **params).resolved()
+    except UnknownNameError as exc:
+        raise ConfigError("nominal", name, str(exc)) from None
+    except ConfigError as exc:
+        raise ConfigError(f"nominal_params.{exc.field}", exc.value, exc.reason) from None
+    except LanebenchError as exc:  # a plugin that fails to load
+        raise ConfigError("nominal", name, str(exc).splitlines()[0]) from None
+    return {k: v for k, v in spec.items() if k not in ("kind", "trigger")}
