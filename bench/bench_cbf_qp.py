@@ -36,7 +36,8 @@ from compare.simulate import simulate  # noqa: E402
 from compare.suite import build_scenario, load_suite  # noqa: E402
 from controllers.base import Problem  # noqa: E402
 
-SETTINGS = {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": True, "verbose": False}
+SETTINGS = {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": True, "verbose": False,
+            "adaptive_rho_interval": 25}  # as the filter sets them
 
 
 def best(fn, repeat: int) -> tuple[float, float, float]:

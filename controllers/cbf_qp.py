@@ -8,10 +8,11 @@ At each update the nominal input u_nom is replaced by the solution of
 
 with H = diag(H), rho = ``slack_weight`` and rho_1 = ``slack_linear``; rho = 0 makes the row
 hard (delta = 0). The linear price keeps delta exactly 0 while the row's multiplier is below
-rho_1, and it keeps the slack's bound active at delta = 0, so OSQP's polish always has an
-active set (with none, OSQP 1.1.3 prints "Polishing not needed" to stdout at every such step,
-whatever ``verbose`` says). A price that is linear only (rho = 0, rho_1 large) makes OSQP's ADMM
-converge slowly (hundreds of iterations, max_iter hit on the paper scenario): hence both.
+rho_1 (so the slack acts only near infeasibility), and it keeps the slack's bound active at
+delta = 0, so OSQP's polish always has an active set (with none, OSQP 1.1.3 prints "Polishing
+not needed" to stdout at every such step, whatever ``verbose`` says). Measured on random
+instances, OSQP's ADMM needs thousands of iterations when the slack is needed and rho >= 1e4
+(about 1 in 10 reaches max_iter), or when the price is linear only: hence rho = rho_1 = 100.
 Lane barriers (DESIGN.md, "Lateral offset"):
 
 ``lookahead`` (default, sound): h_l = r_hw - l - |d(p_l)|, p_l = p + l (cos th, sin th), d the
@@ -49,6 +50,9 @@ from plants.errors import ConfigError, LanebenchError, UnknownNameError
 
 _NEWTON_ITERS = 6  # local closest-point Newton steps before falling back to the global search
 _NEWTON_TOL = 1e-10  # [m] converged when the Newton step moves the foot point less than this
+# OSQP's default (0) adapts its step size rho on a time-based schedule, which for a 3-variable QP
+# left ~1 in 1000 random feasible instances at max_iter; every 25 iterations none of 1200.
+_RHO_INTERVAL = 25
 
 
 class QPDataError(LanebenchError, ValueError):
@@ -129,7 +133,7 @@ class OSQPCore(HalfspaceBoxQP):
         u = np.array([np.inf, self.hi[0], self.hi[1], self.delta_max])
         self._prob = osqp.OSQP()
         self._prob.setup(P, self._q, A, self._l, u, warm_starting=True, polishing=True, verbose=False,
-                         eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter)
+                         eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, adaptive_rho_interval=_RHO_INTERVAL)
 
     def _solve(self, u_nom, a, b):
         q, Ax, l = self._q, self._Ax, self._l
@@ -161,6 +165,7 @@ class QpsolversCore(HalfspaceBoxQP):
         self._lb = np.array([self.lo[0], self.lo[1], 0.0])
         self._ub = np.array([self.hi[0], self.hi[1], self.delta_max])
         self._opts = ({"eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter, "polishing": True,
+                       "adaptive_rho_interval": _RHO_INTERVAL,
                        "raise_error": False} if backend == "osqp" else {})
 
     def _solve(self, u_nom, a, b):
@@ -205,8 +210,8 @@ class CBFQP(Controller):
         eta: Literal["linear", "cubic"] = "linear"
         lam: float = 5.0
         H: tuple[float, float] = (1.0, 1.0)
-        slack_weight: float = 1e4
-        slack_linear: float = 1.0
+        slack_weight: float = 100.0
+        slack_linear: float = 100.0
         fallback: Literal["nominal_clipped", "brake", "previous"] = "nominal_clipped"
         solver: str = "osqp"
         eps_abs: float = 1e-6

@@ -1,0 +1,357 @@
+"""CBF-QP safety filter: QP vs closed-form projection, barriers vs geometry and finite differences,
+closed-loop lane keeping, failure paths."""
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import brentq
+
+import controllers
+from compare.metrics import metrics
+from compare.simulate import simulate
+from compare.suite import build_scenario, load_suite
+from controllers.base import Problem
+from controllers.cbf_qp import OSQPCore, QPDataError, QpsolversCore
+from controllers.registry import _REGISTERED
+from plants import Circle, ConfigError, Ellipse, FigureEight, Limits, Scenario, Sine
+
+PAPER = build_scenario(load_suite("paper").scenarios[0][1])
+
+
+def projection(u_nom, a, b, lo, hi, H, rho, rho1):
+    """Closed form of min ||u - u_nom||^2_H + rho d^2 + rho1 d s.t. a'u + d >= b, box, d >= 0
+    (d = 0 when rho = 0): the W-weighted projection of z0 = (u_nom, -rho1 / (2 rho)) onto one
+    half-space intersected with a box, W = diag(H, rho). KKT: z(mu) = clip(z0 + mu W^-1 a~),
+    with mu >= 0 the root of the non-decreasing a~'z(mu) = b. Returns z = (v, w, d) or None
+    when infeasible."""
+    if rho > 0:
+        z0, w = np.array([*u_nom, -rho1 / (2 * rho)]), np.array([*H, rho])
+        at, zlo, zhi = np.array([*a, 1.0]), np.array([*lo, 0.0]), np.array([*hi, np.inf])
+    else:
+        z0, w, at = np.array(u_nom, float), np.array(H, float), np.array(a, float)
+        zlo, zhi = np.array(lo, float), np.array(hi, float)
+    z = lambda mu: np.clip(z0 + mu * at / w, zlo, zhi)  # noqa: E731
+    phi = lambda mu: at @ z(mu) - b  # noqa: E731
+    if phi(0.0) >= 0:
+        sol = z(0.0)
+    else:
+        top = 1.0
+        while phi(top) < 0 and top < 1e12:
+            top *= 4.0
+        if phi(top) < 0:
+            return None
+        sol = z(brentq(phi, 0.0, top, xtol=1e-14, rtol=1e-15))
+    return (sol[0], sol[1], sol[2] if rho > 0 else 0.0)
+
+
+def sup_row(a, lo, hi):
+    """max of a'u over the box."""
+    return sum(ai * (h if ai > 0 else l) for ai, l, h in zip(a, lo, hi))
+
+
+coef = st.one_of(st.just(0.0), st.floats(-2.0, 2.0))
+qp_case = st.fixed_dictionaries({
+    "lo": st.tuples(st.floats(-6, 1), st.floats(-6, 1)),
+    "span": st.tuples(st.floats(0.2, 8), st.floats(0.2, 8)),
+    "H": st.tuples(st.floats(0.2, 5), st.floats(0.2, 5)),
+    "slack": st.sampled_from([(0.0, 0.0), (10.0, 1.0), (100.0, 10.0), (100.0, 100.0)]),
+    "rows": st.lists(st.tuples(st.tuples(st.floats(-8, 8), st.floats(-8, 8)), st.tuples(coef, coef),
+                               st.floats(-5, 5)), min_size=1, max_size=6),
+})
+
+
+@pytest.mark.parametrize("core", [OSQPCore, QpsolversCore])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=qp_case)
+def test_every_solved_qp_is_the_closed_form_projection(core, case):
+    lo = case["lo"]
+    hi = (lo[0] + case["span"][0], lo[1] + case["span"][1])
+    rho, rho1 = case["slack"]
+    kw = {"backend": "osqp"} if core is QpsolversCore else {}
+    qp = core(case["H"], lo, hi, rho, rho1, 1e-5, **kw)
+    for u_nom, a, b in case["rows"]:  # one instance, warm-started updates in sequence
+        if rho == 0:
+            assume(abs(sup_row(a, lo, hi) - b) > 1e-3)  # not at the edge of feasibility
+        expected = projection(u_nom, a, b, lo, hi, case["H"], rho, rho1)
+        status, z, _ = qp.solve(u_nom, a, b)
+        if expected is None:
+            assert z is None and status != "solved"
+        else:
+            assert status == "solved", status
+            assert np.allclose(z, expected, atol=1e-4, rtol=0), (z, expected)
+
+
+def test_a_zero_in_the_cbf_row_keeps_its_slot_in_later_updates():
+    qp = OSQPCore((1.0, 1.0), (-2.0, -2.0), (2.0, 2.0), 0.0, 0.0, 1e-5)
+    for u_nom, a, b in [((0.0, 0.0), (0.0, 1.0), 1.0), ((0.0, 0.0), (1.0, 0.0), 1.5), ((1.0, 1.0), (0.5, -1.0), 1.0)]:
+        status, z, _ = qp.solve(u_nom, a, b)
+        assert status == "solved"
+        assert np.allclose(z, projection(u_nom, a, b, (-2, -2), (2, 2), (1, 1), 0.0, 0.0), atol=1e-6)
+
+
+def test_nan_or_inf_in_the_qp_data_names_the_term():
+    qp = OSQPCore((1.0, 1.0), (-2.0, -2.0), (2.0, 2.0), 100.0, 100.0, 1e-5)
+    for args, term in [(((math.nan, 0.0), (1.0, 0.0), 0.0), "u_nom"), (((0.0, 0.0), (1.0, math.inf), 0.0), "L_g h"),
+                       (((0.0, 0.0), (1.0, 0.0), -math.inf), "CBF bound")]:
+        with pytest.raises(QPDataError, match=term):
+            qp.solve(*args)
+
+
+class _Lying(OSQPCore):
+    """A backend that reports solved with a given answer: the checks must catch it."""
+
+    answer = (0.0, 0.0, 0.0)
+
+    def _solve(self, u_nom, a, b):
+        return "solved", self.answer, 1
+
+
+@pytest.mark.parametrize("answer", [(2.1, 0.0, 0.0), (0.0, -2.1, 0.0), (0.0, 0.0, -0.01), (math.nan, 0.0, 0.0),
+                                    (0.5, 0.0, 0.0)])
+def test_a_solved_status_with_a_bad_point_is_rejected(answer):
+    qp = _Lying((1.0, 1.0), (-2.0, -2.0), (2.0, 2.0), 100.0, 100.0, 1e-5)
+    qp.answer = answer
+    status, z, _ = qp.solve((0.0, 0.0), (1.0, 0.0), 1.0)  # (0.5, 0, 0) breaks the row v >= 1
+    assert status == "check_failed" and z is None
+
+
+# --- barriers -----------------------------------------------------------------------------------
+class Hold(controllers.Controller):
+    """A nominal that costs nothing to reset (the barrier tests build hundreds of filters)."""
+
+    @dataclass(frozen=True)
+    class Config:
+        v: float = 0.3
+
+    def update(self, t, x):
+        return (self.config.v, 0.1)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def hold_nominal():
+    controllers.register("hold_test")(Hold)
+    yield
+    _REGISTERED.pop("hold_test")
+
+
+def _filter(reference, r_hw, **params):
+    scenario = Scenario(reference=reference, lane_half_width=r_hw, x0=(*reference.position(0.0), 0.0),
+                        limits=Limits.symmetric(6.0, 6.0), allow_outside_start=True)
+    f = controllers.make("cbf_qp", **{"nominal": "hold_test", **params})
+    f.reset(Problem.from_scenario(scenario), seed=0)
+    return f, scenario
+
+
+REFS = [Ellipse(), Circle(radius=0.8), FigureEight(), Sine()]
+
+
+@settings(max_examples=200, deadline=None)
+@given(k=st.integers(0, 3), s=st.floats(0, 1), off=st.floats(-0.45, 0.45), th=st.floats(-math.pi, math.pi),
+       r_hw=st.floats(0.05, 0.25), frac=st.floats(0.05, 0.95))
+def test_lookahead_barrier_nonnegative_implies_inside_the_geometric_lane(k, s, off, th, r_hw, frac):
+    ref = REFS[k]
+    f, scenario = _filter(ref, r_hw, lookahead=frac * r_hw)
+    s *= ref.period
+    (cx, cy), (tx, ty) = ref.position(s), ref.tangent(s)
+    p = (cx - ty * off, cy + tx * off)
+    h = f.barrier(0.0, (*p, th))[0]
+    if h >= 0:
+        assert abs(scenario.lane.offset(p, 0.0, "geometric")) <= r_hw + 1e-9
+
+
+def _fd_lie(f, t, x, eps=1e-6):
+    """Central differences of h along g's columns (v: (cos, sin, 0), w: (0, 0, 1)) and along t."""
+    h = lambda t_, x_: f.barrier(t_, x_)[0]  # noqa: E731
+    c, s = math.cos(x[2]), math.sin(x[2])
+    dv = (h(t, (x[0] + eps * c, x[1] + eps * s, x[2])) - h(t, (x[0] - eps * c, x[1] - eps * s, x[2]))) / (2 * eps)
+    dw = (h(t, (x[0], x[1], x[2] + eps)) - h(t, (x[0], x[1], x[2] - eps))) / (2 * eps)
+    dt = (h(t + eps, x) - h(t - eps, x)) / (2 * eps)
+    return dv, dw, dt
+
+
+@pytest.mark.parametrize("barrier", ["lookahead", "paper"])
+@pytest.mark.parametrize("ref", REFS, ids=lambda r: r.kind)
+def test_barrier_derivatives_match_finite_differences(barrier, ref):
+    f, _ = _filter(ref, 0.2, barrier=barrier, lookahead=0.08)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        t = rng.uniform(0, ref.period)
+        (cx, cy), (tx, ty) = ref.position(t), ref.tangent(t)
+        off = rng.uniform(0.01, 0.15) * rng.choice([-1, 1])
+        x = (cx - ty * off + rng.normal(0, 0.03), cy + tx * off + rng.normal(0, 0.03), math.atan2(ty, tx) + rng.normal(0, 0.5))
+        h, lv, lw, dh0 = f.barrier(t, x)
+        assume_offset = abs(h - (0.2 - (0.08 if barrier == "lookahead" else 0.0)))
+        if assume_offset < 1e-4:  # |d| ~ 0: h has a kink there
+            continue
+        dv, dw, dt = _fd_lie(f, t, x)
+        assert np.allclose([lv, lw, dh0], [dv, dw, dt], atol=1e-5), (x, (lv, lw, dh0), (dv, dw, dt))
+
+
+@pytest.fixture(scope="module")
+def paper_filter():
+    return _filter(Ellipse(), 0.2, barrier="paper")[0]
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(t=st.floats(0, 20), dx=st.floats(-0.3, 0.3), dy=st.floats(-0.3, 0.3), th=st.floats(-math.pi, math.pi))
+def test_paper_barrier_lgh_has_no_w_component(paper_filter, t, dx, dy, th):
+    """The documented limitation: h = r_hw - |e_lat| has relative degree 2 in w."""
+    xd, yd, _ = Ellipse().state(t)
+    assert paper_filter.barrier(t, (xd + dx, yd + dy, th))[2] == 0.0
+
+
+def test_local_projection_agrees_with_the_global_closest_point():
+    """Warm-started Newton along a trajectory in the lane gives the global closest point's offset
+    (ellipse, sine); on the figure-eight it is never below it (the other branch at the crossing)."""
+    rng = np.random.default_rng(2)
+    for ref in (Ellipse(), Sine(), FigureEight()):
+        f, scenario = _filter(ref, 0.2, lookahead=0.05)
+        for t in np.linspace(0, ref.period, 400):
+            (cx, cy), (tx, ty) = ref.position(t), ref.tangent(t)
+            off = 0.1 * math.sin(3 * t) + rng.normal(0, 0.005)
+            x = (cx - ty * off, cy + tx * off, math.atan2(ty, tx) + 0.3 * math.cos(2 * t))
+            h = f.barrier(0.0, x)[0]
+            p_l = (x[0] + 0.05 * math.cos(x[2]), x[1] + 0.05 * math.sin(x[2]))
+            d_global = abs(scenario.lane.offset(p_l, 0.0, "geometric"))
+            if ref.kind == "figure_eight":
+                assert 0.15 - h >= d_global - 1e-9
+            else:
+                assert 0.15 - h == pytest.approx(d_global, abs=1e-9)
+        if ref.kind != "figure_eight":
+            assert f.diagnostics()["global_projections"] == 1  # only the first, without a hint
+
+
+# --- closed loop --------------------------------------------------------------------------------
+def _run(scenario, **params):
+    ctrl = controllers.make("cbf_qp", **params)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any fallback would warn
+        trace = simulate(ctrl, scenario, seed=0)
+    assert trace.status == "ok", trace.message
+    return trace, metrics(trace, scenario)
+
+
+def test_lookahead_filter_keeps_lqr_in_the_lane_on_the_paper_scenario():
+    bare = metrics(simulate(controllers.make("lqr"), PAPER, seed=0), PAPER)
+    assert bare["violated"]  # the nominal alone leaves the lane
+    trace, m = _run(PAPER)
+    assert not m["violated"] and m["min_margin"] > 0
+    d = trace.diagnostics
+    assert d["modified"] > 0 and d["status_solved"] == d["solves"] == PAPER.steps
+
+
+def test_lookahead_filter_keeps_lqr_in_a_narrow_lane_on_a_figure_eight():
+    scenario = Scenario(reference=FigureEight(), lane_half_width=0.08, x0=(0.02, 0.0, 0.3),
+                        limits=Limits.symmetric(3.0, 3.0), horizon=12.0)
+    bare = metrics(simulate(controllers.make("lqr"), scenario, seed=0), scenario)
+    assert bare["violated"]
+    trace, m = _run(scenario, lookahead=0.02)
+    assert not m["violated"] and m["min_margin"] > 0
+    assert trace.diagnostics["fallback_nominal_clipped"] == 0
+
+
+def test_qpsolvers_route_gives_the_same_inputs():
+    scenario = build_scenario({**load_suite("paper").scenarios[0][1], "horizon": 1.0})
+    a, _ = _run(scenario)
+    b, _ = _run(scenario, solver="qpsolvers:osqp")
+    assert np.allclose(a.u_cmd, b.u_cmd, atol=1e-4)
+
+
+# --- failures -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("fallback", ["nominal_clipped", "brake", "previous"])
+def test_infeasible_row_gives_the_fallback_and_a_count(fallback):
+    """Paper barrier, hard row, heading aligned with the reference and the robot outside the lane:
+    L_g h = (0, 0) and b = -lam h > 0, so no input satisfies the row."""
+    f, _ = _filter(Ellipse(), 0.2, barrier="paper", slack_weight=0.0, fallback=fallback)
+    t = 1.0
+    xd, yd, thd = Ellipse().state(t)
+    inside = (xd, yd, thd + 0.3)  # on the centreline: feasible
+    first = f.filter_input(t, inside, (0.7, 0.4))
+    assert f.diagnostics()["status_solved"] == 1
+    outside = (xd - 0.3 * math.sin(thd), yd + 0.3 * math.cos(thd), thd)
+    h, lv, lw, dh0 = f.barrier(t, outside)
+    assert h < 0 and lv == 0 and lw == 0
+    with pytest.warns(RuntimeWarning, match="primal infeasible"):
+        u = f.filter_input(t, outside, (9.0, -0.5))
+    expected = {"nominal_clipped": (6.0, -0.5), "brake": (0.0, 0.0), "previous": tuple(first)}[fallback]
+    assert tuple(u) == expected
+    d = f.diagnostics()
+    assert d["fail_status"] == 1 and d[f"fallback_{fallback}"] == 1 and d["status_primal_infeasible"] == 1
+
+
+def test_nan_state_or_nominal_gives_the_fallback_never_nan():
+    f, _ = _filter(Ellipse(), 0.2)
+    with pytest.warns(RuntimeWarning, match="u_nom"):
+        u = f.filter_input(0.0, (1.3, 0.0, 1.5), (math.nan, 0.0))
+    assert tuple(u) == (0.0, 0.0)  # nominal_clipped has no number to clip: brake
+    u = f.filter_input(0.0, (math.nan, 0.0, 1.5), (0.5, 0.0))  # warned once per cause and run
+    assert tuple(u) == (0.5, 0.0)
+    d = f.diagnostics()
+    assert d["fail_nonfinite"] == 2 and d["fallback_brake"] == 1 and d["fallback_nominal_clipped"] == 1
+
+
+# --- composition and config ---------------------------------------------------------------------
+def test_any_registered_nominal_is_wrapped_reset_with_the_seed_and_advanced():
+    log = {}
+
+    @controllers.register("constant_probe")
+    class Probe(Hold):
+        def reset(self, problem, *, seed):
+            super().reset(problem, seed=seed)
+            log["seed"], log["advanced"] = seed, 0
+
+        def advance(self, t, x, u_applied, dt):
+            log["advanced"] += 1
+
+    try:
+        f = controllers.make("cbf_qp", nominal="constant_probe", nominal_params={"v": 0.4})
+        assert f.resolved()["nominal_params"] == {"v": 0.4}
+        scenario = build_scenario({**load_suite("paper").scenarios[0][1], "horizon": 0.05})
+        trace = simulate(f, scenario, seed=11)
+        assert log == {"seed": 11, "advanced": scenario.steps}
+        assert np.allclose(trace.u_cmd[1:], [0.4, 0.1], atol=1e-6)  # row inactive: clip(u_nom) = u_nom
+    finally:
+        _REGISTERED.pop("constant_probe")
+
+
+def test_entry_point_plugin_as_nominal():
+    if "kanayama" not in controllers.available():
+        pytest.skip("example plugin not installed (pip install ./examples/kanayama_plugin)")
+    f = controllers.make("cbf_qp", nominal="kanayama")
+    assert f.resolved()["nominal_params"] == {"k_x": 2.0, "k_y": 8.0, "k_th": 4.0}
+    trace, m = _run(build_scenario({**load_suite("paper").scenarios[0][1], "horizon": 2.0}), nominal="kanayama")
+    assert not m["violated"]
+
+
+@pytest.mark.parametrize("params, field", [
+    ({"nominal": "lqx"}, "nominal"),
+    ({"nominal_params": {"Qx": 1}}, "nominal_params.Qx"),
+    ({"nominal_params": {"trigger": {"kind": "every_step"}}}, "nominal_params.trigger"),
+    ({"solver": "qpsolvers:no_such"}, "solver"),
+    ({"solver": "cvxopt"}, "solver"),
+    ({"H": [1.0, -1.0]}, "H"),
+    ({"lam": 0.0}, "lam"),
+    ({"slack_weight": -1.0}, "slack_weight"),
+    ({"barrier": "geometric"}, "barrier"),
+])
+def test_bad_config_names_the_field(params, field):
+    with pytest.raises(ConfigError) as err:
+        controllers.make("cbf_qp", **params)
+    assert err.value.field == field
+
+
+def test_lookahead_must_be_below_the_half_width():
+    with pytest.raises(ConfigError) as err:
+        _filter(Ellipse(), 0.2, lookahead=0.2)
+    assert err.value.field == "lookahead"
+
+
+def test_paper_suite_has_both_rows():
+    rows = dict(load_suite("paper").controllers)
+    assert rows["lqr_cbf_qp"]["barrier"] == "lookahead" and rows["lqr_cbf_qp_paper"]["barrier"] == "paper"
+    assert rows["lqr_cbf_qp"]["kind"] == rows["lqr_cbf_qp_paper"]["kind"] == "cbf_qp"
