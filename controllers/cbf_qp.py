@@ -50,8 +50,8 @@ from plants.errors import ConfigError, LanebenchError, UnknownNameError
 
 _NEWTON_ITERS = 6  # local closest-point Newton steps before falling back to the global search
 _NEWTON_TOL = 1e-10  # [m] converged when the Newton step moves the foot point less than this
-# OSQP's default (0) adapts its step size rho on a time-based schedule, which for a 3-variable QP
-# left ~1 in 1000 random feasible instances at max_iter; every 25 iterations none of 1200.
+# OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
+# QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.
 _RHO_INTERVAL = 25
 
 
@@ -71,7 +71,8 @@ class HalfspaceBoxQP:
     pinned to 0 and given unit curvature, so P stays positive definite for every backend.
     ``solve`` returns (status, (v, w, delta) or None, iterations); v, w are returned clipped
     into the box after the box, delta's bounds and the row passed the check within ``tol``
-    (relative to 1 + |bound| for the box and the row, absolute for delta). Subclasses implement ``_solve`` for one backend.
+    (relative to 1 + |bound| for the box and the row, absolute for delta). Subclasses implement
+    ``_solve`` for one backend.
     """
 
     def __init__(self, H, lower, upper, slack_weight: float, slack_linear: float, tol: float):
@@ -83,7 +84,7 @@ class HalfspaceBoxQP:
         self.q_delta = float(slack_linear) if self.rho > 0 else 0.0
         self.delta_max = np.inf if self.rho > 0 else 0.0
         self.tol = tol = float(tol)
-        self._box_tol = tuple(x - tol * (1.0 + abs(x)) for x in self.lo) + tuple(x + tol * (1.0 + abs(x)) for x in self.hi)
+        self._box_tol = (*(x - tol * (1.0 + abs(x)) for x in self.lo), *(x + tol * (1.0 + abs(x)) for x in self.hi))
 
     def solve(self, u_nom, a, b) -> tuple[str, tuple[float, float, float] | None, int]:
         """Solve for u_nom = (v, w), CBF row a = (a_v, a_w) and bound b; raises QPDataError on NaN/Inf."""

@@ -183,10 +183,10 @@ def test_barrier_derivatives_match_finite_differences(barrier, ref):
         t = rng.uniform(0, ref.period)
         (cx, cy), (tx, ty) = ref.position(t), ref.tangent(t)
         off = rng.uniform(0.01, 0.15) * rng.choice([-1, 1])
-        x = (cx - ty * off + rng.normal(0, 0.03), cy + tx * off + rng.normal(0, 0.03), math.atan2(ty, tx) + rng.normal(0, 0.5))
+        x = (cx - ty * off + rng.normal(0, 0.03), cy + tx * off + rng.normal(0, 0.03),
+             math.atan2(ty, tx) + rng.normal(0, 0.5))
         h, lv, lw, dh0 = f.barrier(t, x)
-        assume_offset = abs(h - (0.2 - (0.08 if barrier == "lookahead" else 0.0)))
-        if assume_offset < 1e-4:  # |d| ~ 0: h has a kink there
+        if abs(h - (0.2 - (0.08 if barrier == "lookahead" else 0.0))) < 1e-4:  # |d| ~ 0: h has a kink there
             continue
         dv, dw, dt = _fd_lie(f, t, x)
         assert np.allclose([lv, lw, dh0], [dv, dw, dt], atol=1e-5), (x, (lv, lw, dh0), (dv, dw, dt))
