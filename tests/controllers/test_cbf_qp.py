@@ -250,9 +250,10 @@ def test_lookahead_filter_keeps_lqr_in_a_narrow_lane_on_a_figure_eight():
                         limits=Limits.symmetric(3.0, 3.0), horizon=12.0)
     bare = metrics(simulate(controllers.make("lqr"), scenario, seed=0), scenario)
     assert bare["violated"]
-    trace, m = _run(scenario, lookahead=0.02)
-    assert not m["violated"] and m["min_margin"] > 0
-    assert trace.diagnostics["fallback_nominal_clipped"] == 0
+    for lookahead in (0.05, 0.02):  # the default, and one with little authority on w
+        trace, m = _run(scenario, lookahead=lookahead)
+        assert not m["violated"] and m["min_margin"] > 0
+        assert trace.diagnostics["fallback_nominal_clipped"] == 0
 
 
 def test_qpsolvers_route_gives_the_same_inputs():
