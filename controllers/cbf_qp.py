@@ -48,8 +48,6 @@ from controllers.base import Controller, Problem
 from controllers.registry import make, register
 from plants.errors import ConfigError, LanebenchError, UnknownNameError
 
-_NEWTON_ITERS = 6  # local closest-point Newton steps before falling back to the global search
-_NEWTON_TOL = 1e-10  # [m] converged when the Newton step moves the foot point less than this
 # OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
 # QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.
 _RHO_INTERVAL = 25
@@ -298,32 +296,12 @@ class CBFQP(Controller):
         return self._r_hw - abs(e_lat), -sg * math.sin(x[2] - thd), 0.0, sg * w_d * (cd * ex + sd * ey)
 
     def _project(self, px: float, py: float) -> tuple[float, float, float, float]:
-        """Closest path point to (px, py): (c_x, c_y, t_x, t_y) at s*. Newton on c'(s)'(c(s) - p) = 0
-        from the previous s*; the global ``Reference.closest`` when there is no hint, Newton fails
-        or stalls, or the point is farther than r_hw from the path (a local foot may be the wrong branch)."""
-        curve, s = self._ref._curve, self._s
-        if s is not None and math.isfinite(s):
-            for _ in range(_NEWTON_ITERS):
-                cx, cy, dx, dy, ddx, ddy = curve(s, math)
-                rx, ry = cx - px, cy - py
-                speed2 = dx * dx + dy * dy
-                hess = speed2 + ddx * rx + ddy * ry
-                if not hess > 0.0:
-                    break
-                step = (dx * rx + dy * ry) / hess
-                if abs(step) * math.sqrt(speed2) < _NEWTON_TOL:
-                    if rx * rx + ry * ry > self._r_hw * self._r_hw:
-                        break
-                    self._s = s
-                    speed = math.sqrt(speed2)
-                    return cx, cy, dx / speed, dy / speed
-                s -= step
-        self._counts["global_projections"] += 1
-        s = self._ref.closest((px, py))
-        self._s = s
-        cx, cy, dx, dy, _, _ = curve(s, math)
-        speed = math.hypot(dx, dy)
-        return cx, cy, dx / speed, dy / speed
+        """Closest path point to (px, py) as (c_x, c_y, t_x, t_y), warm-started from the last step;
+        a foot farther than r_hw from the path is recomputed globally (it may be the wrong branch)."""
+        self._s, cx, cy, tx, ty, local = self._ref.foot(px, py, self._s, self._r_hw)
+        if not local:
+            self._counts["global_projections"] += 1
+        return cx, cy, tx, ty
 
     # --- the filter -----------------------------------------------------------------------------
     def update(self, t, x):

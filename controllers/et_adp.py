@@ -259,29 +259,9 @@ class EtADP(Controller):
     # --- per-step evaluation -------------------------------------------------------------------
     def _geometric_lateral(self, x) -> tuple[float, tuple[float, float]]:
         """(e_lat [m], unit normal) at the closest path point: the lane_mode = geometric offset."""
-        s = self._closest(x[0], x[1])
-        px, py, tx, ty, _, _ = self._reference._curve(s, math)
-        norm = math.hypot(tx, ty)
-        nx, ny = -ty / norm, tx / norm                  # normal at the closest point (envelope theorem)
+        self._s_closest, px, py, tx, ty, _ = self._reference.foot(x[0], x[1], self._s_closest)
+        nx, ny = -ty, tx                  # normal at the closest point (envelope theorem)
         return nx * (x[0] - px) + ny * (x[1] - py), (nx, ny)
-
-    def _closest(self, px: float, py: float) -> float:
-        """Closest path parameter by Newton on t'(c(s) - p) = 0, warm-started from the last step."""
-        if self._s_closest is None:
-            self._s_closest = float(self._reference.closest(np.array([px, py])))
-        s = self._s_closest
-        for _ in range(8):  # converges in 1-2 iterations from the last step's s
-            x, y, dx, dy, ddx, ddy = self._reference._curve(s, math)
-            rx, ry = x - px, y - py
-            hess = dx * dx + dy * dy + ddx * rx + ddy * ry
-            if hess <= 0:
-                break
-            step = (dx * rx + dy * ry) / hess
-            s -= step
-            if abs(step) < 1e-13:
-                break
-        self._s_closest = s
-        return s
 
     def _observe(self, t: float, x):
         """Everything at (t, x) that the trigger, the event and the integrand share; cached per step."""

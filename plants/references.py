@@ -15,7 +15,6 @@ from __future__ import annotations
 import abc
 import math
 from dataclasses import dataclass, fields
-from types import SimpleNamespace
 from typing import ClassVar
 
 import numpy as np
@@ -23,9 +22,11 @@ from scipy.spatial import cKDTree
 
 from plants.errors import ConfigError, UnknownNameError, did_you_mean
 
-_SCALAR = SimpleNamespace(cos=math.cos, sin=math.sin)
-_ARRAY = SimpleNamespace(cos=np.cos, sin=np.sin)
+_SCALAR = math
+_ARRAY = np
 _TABLE_POINTS = 4096  # samples per period of the heading-branch table
+_FOOT_ITERS = 6  # Newton steps of ``foot`` before it falls back to the global search
+_FOOT_TOL = 1e-10  # [m] ``foot`` has converged when a Newton step moves the foot point less than this
 _GRID_POINTS = 2048  # samples per period of the closest-point search grid (Newton refines within a cell)
 
 
@@ -155,6 +156,36 @@ class Reference(abc.ABC):
     def _search_grid(self, P: np.ndarray) -> np.ndarray:
         """Candidate path parameters for the closest points of P: one period, sampled densely."""
         return self._grid_t
+
+    def foot(self, px: float, py: float, s_hint: float | None = None,
+             max_distance: float = math.inf) -> tuple[float, float, float, float, float, bool]:
+        """Closest path point to (px, py) for per-step use: (s*, c_x, c_y, t_x, t_y, local).
+
+        Newton on t'(s) (c(s) - p) = 0 from ``s_hint`` (the previous step's s*, scalar math);
+        the global ``closest`` when there is no hint, Newton stalls or fails, or the foot is
+        farther than ``max_distance`` [m] (a local foot may then lie on the wrong branch).
+        (t_x, t_y) is the unit tangent at s*; ``local`` says whether Newton sufficed.
+        """
+        if s_hint is not None and math.isfinite(s_hint):
+            s = s_hint
+            for _ in range(_FOOT_ITERS):
+                cx, cy, dx, dy, ddx, ddy = self._curve(s, _SCALAR)
+                rx, ry = cx - px, cy - py
+                speed2 = dx * dx + dy * dy
+                hess = speed2 + ddx * rx + ddy * ry
+                if not hess > 0.0:
+                    break
+                step = (dx * rx + dy * ry) / hess
+                if abs(step) * math.sqrt(speed2) < _FOOT_TOL:
+                    if rx * rx + ry * ry > max_distance * max_distance:
+                        break
+                    speed = math.sqrt(speed2)
+                    return s, cx, cy, dx / speed, dy / speed, True
+                s -= step
+        s = self.closest((px, py))
+        cx, cy, dx, dy, _, _ = self._curve(s, _SCALAR)
+        speed = math.hypot(dx, dy)
+        return s, cx, cy, dx / speed, dy / speed, False
 
     def closest(self, p) -> np.ndarray:
         """Path parameter s* of the closest path point to each point p [m].
