@@ -67,6 +67,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--skip-full", action="store_true", help="skip the full robustness.toml run")
     ap.add_argument("--full-only", action="store_true")
+    ap.add_argument("--keep", type=Path, help="results folder of the full run (default: a temporary one)")
     ap.add_argument("--draws", type=int, default=20, help="draws per reference of the efficiency subset")
     ap.add_argument("--repeat", type=int, default=2, help="repetitions of each timing (the fastest is kept)")
     args = ap.parse_args()
@@ -74,7 +75,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         if not args.skip_full:
-            wall, _, n = timed(ROBUSTNESS, tmp / "full", args.jobs)
+            wall, _, n = timed(ROBUSTNESS, args.keep or tmp / "full", args.jobs)
             rows.append((f"robustness.toml, {args.jobs} workers", f"{n} runs", f"{wall:.1f} s",
                          f"{wall / n * args.jobs:.2f} s/run/worker"))
         if not args.full_only:
