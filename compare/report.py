@@ -35,11 +35,15 @@ def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fr
     atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
 
 
-def reproduce_command(out: Path) -> str:
-    """The ``lanebench run`` command that reproduces the results in ``out`` (into the same folder)."""
+def reproduce_command(out: Path, suite_name: str) -> str:
+    """The ``lanebench run`` command that reproduces the results in ``out`` (into the same folder).
+
+    Without DIR/invocation.json (results written through the API, not ``lanebench run``) the suite
+    is named by ``suite_name``, which ``lanebench run`` resolves for shipped suites.
+    """
     path = Path(out) / INVOCATION
     if not path.is_file():
-        return f"lanebench run {shlex.quote(str(Path(out) / 'suite.toml'))} --out {shlex.quote(str(out))}"
+        return f"lanebench run {shlex.quote(suite_name)} --out {shlex.quote(str(out))}"
     info = json.loads(path.read_text())
     cmd = ["lanebench", "run", info["suite"], "--out", str(out)]
     if info.get("seeds"):
@@ -114,7 +118,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
         if path.suffix == ".png":
             lines += [f"![{path.stem}]({rel(path)})", f"({path.stem}: [PDF]({rel(path.with_suffix('.pdf'))}))", ""]
     lines += ["## Provenance", "", *_provenance(out), "", "## Reproduce", "", "```sh",
-              reproduce_command(out), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
+              reproduce_command(out, str(summary["suite"].iloc[0])), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
               "```", "",
               "Run results depend only on the suite (its runs' seeds derive from the suite seed and each run's "
               "index), not on `--jobs` or `--dask`; timing metrics are the exception.", ""]
