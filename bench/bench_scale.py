@@ -68,7 +68,7 @@ def main() -> None:
     ap.add_argument("--skip-full", action="store_true", help="skip the full robustness.toml run")
     ap.add_argument("--full-only", action="store_true")
     ap.add_argument("--keep", type=Path, help="results folder of the full run (default: a temporary one)")
-    ap.add_argument("--draws", type=int, default=20, help="draws per reference of the efficiency subset")
+    ap.add_argument("--draws", type=int, default=8, help="draws per reference of the efficiency subset")
     ap.add_argument("--repeat", type=int, default=2, help="repetitions of each timing (the fastest is kept)")
     args = ap.parse_args()
     rows = []
@@ -80,16 +80,17 @@ def main() -> None:
                          f"{wall / n * args.jobs:.2f} s/run/worker"))
         if not args.full_only:
             timed(variant(tmp, 1), tmp / "warmup", 2)  # a cold first pool pays for disk reads of every import
-            sub = variant(tmp, args.draws)  # 4 x draws runs of 20 s
+            sub = variant(tmp, args.draws)  # 2 references x draws x controllers runs of 20 s
             t1, c1, n = min(timed(sub, tmp / "serial", 1) for _ in range(args.repeat))
             t2, c2, _ = min(timed(sub, tmp / "pool", 2) for _ in range(args.repeat))
             rows.append(("serial (in-process)", f"{n} runs", f"{t1:.1f} s", f"CPU {c1:.1f} s"))
             rows.append(("2 workers (process pool)", f"{n} runs", f"{t2:.1f} s",
                          f"efficiency {t1 / (2 * t2):.0%} of ideal; CPU {c2:.1f} s ({c2 / c1:.2f}x serial)"))
-            for draws in (10, 40, 160):
+            for draws in (5, 20, 80):
                 path = variant(tmp, draws, horizon=5.0)
                 rss = peak_rss_mb(path, tmp / f"rss{draws}")
-                rows.append((f"peak RSS, serial, 5 s horizon", f"{4 * draws} runs", f"{rss:.0f} MB", ""))
+                n = len(load_suite(str(path)).runs())
+                rows.append(("peak RSS, serial, 5 s horizon", f"{n} runs", f"{rss:.0f} MB", ""))
     load = os.getloadavg()
     print(f"bench_scale: {os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
