@@ -1,7 +1,8 @@
 """Running a suite: every run of a suite, serially, in a local process pool or on Dask.
 
-Each run is executed and stored by the worker that ran it (``execute``), so a crash or a
-kill loses only the runs in flight; rerunning skips the finished ones.
+Each run is stored as soon as it finishes (serial and pool: by the process that ran it,
+``execute``; Dask: by the client, from what the worker returns), so a crash or a kill loses
+only the runs in flight; rerunning skips the finished ones. Results do not depend on the mode.
 """
 
 from __future__ import annotations
