@@ -209,7 +209,10 @@ def margin_figure(out: Path, summary: pd.DataFrame):
 
 
 def pareto_figure(summary: pd.DataFrame):
-    """Median updates vs median J_quad per (scenario, controller), coloured by violation rate."""
+    """Median updates vs median J_quad per controller, one panel per scenario, coloured by violation rate.
+
+    An axis is logarithmic when its values span more than a decade.
+    """
     rows = []
     for (scenario, controller), g in summary[summary["status"] != "error"].groupby(["scenario", "controller"],
                                                                                      sort=False):
@@ -217,20 +220,23 @@ def pareto_figure(summary: pd.DataFrame):
                      _numeric(g["violated"]).mean()))
     if not rows:
         raise LanebenchError("no finished runs to plot")
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    markers = "osD^v<>ph*"
     scen = list(dict.fromkeys(r[0] for r in rows))
+    fig, axes = plt.subplots(1, len(scen), figsize=(5 * len(scen) + 1, 4.5), squeeze=False, layout="constrained")
     sc = None
-    for scenario, controller, upd, jq, viol in rows:
-        sc = ax.scatter(upd, jq, c=[viol], cmap="RdYlGn_r", vmin=0.0, vmax=1.0, s=60, edgecolors="k",
-                        marker=markers[scen.index(scenario) % len(markers)])
-        ax.annotate(f"{controller}" + (f" ({scenario})" if len(scen) > 1 else ""), (upd, jq), fontsize=7,
-                    xytext=(4, 4), textcoords="offset points")
-    fig.colorbar(sc, ax=ax, label="violation rate")
-    ax.set_xscale("log")
-    ax.set_xlabel("updates (median)")
-    ax.set_ylabel("J_quad (median)")
-    ax.grid(alpha=0.3, which="both")
+    for ax, scenario in zip(axes[0], scen):
+        mine = [r for r in rows if r[0] == scenario]
+        for i, (_, controller, upd, jq, viol) in enumerate(mine):
+            sc = ax.scatter(upd, jq, c=[viol], cmap="RdYlGn_r", vmin=0.0, vmax=1.0, s=60, edgecolors="k")
+            ax.annotate(controller, (upd, jq), fontsize=7, xytext=(5, 4 - 9 * (i % 3)), textcoords="offset points")
+        for axis, values in ((ax.set_xscale, [r[2] for r in mine]), (ax.set_yscale, [r[3] for r in mine])):
+            v = np.array([x for x in values if np.isfinite(x) and x > 0])
+            if len(v) and v.max() > 10 * v.min():
+                axis("log")
+        ax.set_xlabel("updates (median)")
+        ax.set_ylabel("J_quad (median)")
+        ax.set_title(scenario, fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+    fig.colorbar(sc, ax=axes[0].tolist(), label="violation rate")
     return fig
 
 
