@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from compare.stats import numeric  # noqa: E402
 from compare.store import load_trace  # noqa: E402
 from compare.suite import build_scenario  # noqa: E402
 from plants.errors import LanebenchError  # noqa: E402
@@ -145,10 +146,6 @@ def plot_run(out: Path, run_id: str, dest: Path | None = None, formats=FORMATS) 
     return paths
 
 
-def _numeric(col: pd.Series) -> pd.Series:
-    return pd.to_numeric(col.replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}), errors="coerce")
-
-
 def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
     """(scenario, controller) -> (t (MARGIN_POINTS,), margins (runs, MARGIN_POINTS)) [s, m].
 
@@ -216,8 +213,8 @@ def pareto_figure(summary: pd.DataFrame):
     rows = []
     for (scenario, controller), g in summary[summary["status"] != "error"].groupby(["scenario", "controller"],
                                                                                      sort=False):
-        rows.append((scenario, controller, _numeric(g["updates"]).median(), _numeric(g["J_quad"]).median(),
-                     _numeric(g["violated"]).mean()))
+        rows.append((scenario, controller, np.nanmedian(numeric(g["updates"])), np.nanmedian(numeric(g["J_quad"])),
+                     np.nanmean(numeric(g["violated"]))))
     if not rows:
         raise LanebenchError("no finished runs to plot")
     scen = list(dict.fromkeys(r[0] for r in rows))
