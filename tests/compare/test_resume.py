@@ -110,3 +110,23 @@ def test_fresh_reruns_everything(reference, tmp_path):
     after = {p.name: p.stat().st_mtime_ns for p in (out / "runs").iterdir()}
     assert before.keys() == after.keys() and all(after[k] != before[k] for k in before)
     assert folder_state(out)[:3] == folder_state(reference / "ref")[:3]
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_finished_runs(reference, tmp_path):
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "compare", "run", str(reference / "resume.toml"), "--out",
+                             str(out), "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and len(list((out / "runs").glob("*.json"))) < 2:
+        time.sleep(0.01)
+    if proc.poll() is not None:
+        pytest.skip("the sweep finished before the interrupt could land")
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: the whole process group
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "finished runs are kept" in err
+    done = finished_ids(out)
+    assert len(done) >= 2
+    ref = {rid: comparable(json.loads((reference / "ref" / "runs" / f"{rid}.json").read_text())) for rid in done}
+    assert {rid: comparable(json.loads((out / "runs" / f"{rid}.json").read_text())) for rid in done} == ref
