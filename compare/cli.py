@@ -64,6 +64,7 @@ class _Progress:
 
     def __call__(self, done: int, total: int) -> None:
         from tqdm import tqdm
+        tqdm.monitor_interval = 0  # no monitor thread: the process pool may fork
         if self.bar is None:
             self.bar = tqdm(total=total, initial=done, unit="run", file=sys.stderr, disable=None,
                             dynamic_ncols=True, smoothing=0.1)

@@ -168,9 +168,18 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     return records
 
 
+def _pool_context():
+    """Forked workers where the platform has fork and this process runs no other thread: they start
+    with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
+    about 2 s each). Spawned otherwise, since forking a threaded process can deadlock."""
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
+
+
 def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None]) -> None:
-    """The local process pool (spawned workers, one BLAS thread each, SIGINT left to the parent)."""
-    ctx = multiprocessing.get_context("spawn")
+    """The local process pool (one BLAS thread per worker, SIGINT left to the parent)."""
+    ctx = _pool_context()
     with _single_threaded_children():
         pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
         try:
