@@ -171,8 +171,11 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
 def _pool_context():
     """Forked workers where the platform has fork and this process runs no other thread: they start
     with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
-    about 2 s each). Spawned otherwise, since forking a threaded process can deadlock."""
-    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+    about 2 s each). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
+    get one BLAS thread from the environment."""
+    import compare
+    if ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+            and compare.BLAS_SINGLE_THREADED):  # forked workers inherit the parent's BLAS threads
         return multiprocessing.get_context("fork")
     return multiprocessing.get_context("spawn")
 

@@ -51,6 +51,7 @@ from plants.errors import ConfigError, LanebenchError, UnknownNameError
 # OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
 # QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.
 _RHO_INTERVAL = 25
+_RETRY_SETTINGS = ({}, {"scaling": 0})  # OSQP settings of the fresh attempts after a failed solve
 
 
 class QPDataError(LanebenchError, ValueError):
@@ -92,6 +93,9 @@ class HalfspaceBoxQP:
                 if not math.isfinite(value):
                     raise _bad(term, value)
         status, z, iters = self._solve(u_nom, a, b)
+        if status != "solved":  # ADMM's adaptive rho can collapse on degenerate rows: one retry
+            status, z, more = self._retry(u_nom, a, b)
+            iters += more
         if status != "solved":
             return status, None, iters
         v, w, delta = z
@@ -106,6 +110,23 @@ class HalfspaceBoxQP:
         return "solved", (v, w, delta if delta > 0.0 else 0.0), iters
 
     def _solve(self, u_nom, a, b):
+        raise NotImplementedError
+
+    def _retry(self, u_nom, a, b):
+        """Fresh attempts after a failed solve, one per entry of ``_RETRY_SETTINGS`` (seen, each ending at
+        max_iter under the fixed rho interval: rho collapsing to 5e-4 on a row with a zero entry, which
+        OSQP's default adaptation solves; slow ADMM convergence under a large slack weight, which the
+        unscaled problem solves)."""
+        iters = 0
+        for settings in _RETRY_SETTINGS:
+            status, z, more = self._solve_fresh(u_nom, a, b, settings)
+            iters += more
+            if status == "solved":
+                break
+        return status, z, iters
+
+    def _solve_fresh(self, u_nom, a, b, settings: dict):
+        """One cold solve with the backend's settings changed by ``settings``."""
         raise NotImplementedError
 
 
@@ -130,23 +151,36 @@ class OSQPCore(HalfspaceBoxQP):
         self._q = np.array([0.0, 0.0, self.q_delta])
         self._l = np.array([-np.inf, self.lo[0], self.lo[1], 0.0])
         u = np.array([np.inf, self.hi[0], self.hi[1], self.delta_max])
-        self._prob = osqp.OSQP()
-        self._prob.setup(P, self._q, A, self._l, u, warm_starting=True, polishing=True, verbose=False,
-                         eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, adaptive_rho_interval=_RHO_INTERVAL)
+        self._osqp, self._P, self._A, self._u = osqp, P, A, u
+        self._settings = dict(warm_starting=True, polishing=True, verbose=False, eps_abs=eps_abs, eps_rel=eps_rel,
+                              max_iter=max_iter)
+        self._prob = self._instance(adaptive_rho_interval=_RHO_INTERVAL)
 
-    def _solve(self, u_nom, a, b):
+    def _instance(self, **settings):
+        """An OSQP instance set up on the current data."""
+        prob = self._osqp.OSQP()
+        prob.setup(self._P, self._q, sp.csc_matrix((self._Ax.copy(), self._A.indices, self._A.indptr), shape=(4, 3)),
+                   self._l, self._u, **self._settings, **settings)
+        return prob
+
+    def _solve(self, u_nom, a, b, prob=None):
         q, Ax, l = self._q, self._Ax, self._l
         q[0] = -2.0 * self.H[0] * u_nom[0]
         q[1] = -2.0 * self.H[1] * u_nom[1]
         Ax[0] = a[0]
         Ax[2] = a[1]
         l[0] = b
-        self._prob.update(q=q, Ax=Ax, l=l)
-        res = self._prob.solve(raise_error=False)
+        if prob is None:
+            prob = self._prob
+            prob.update(q=q, Ax=Ax, l=l)
+        res = prob.solve(raise_error=False)
         info = res.info
         if info.status_val != self._solved:
             return info.status, None, info.iter
         return "solved", tuple(res.x.tolist()), info.iter
+
+    def _solve_fresh(self, u_nom, a, b, settings):
+        return self._solve(u_nom, a, b, self._instance(**settings))
 
 
 class QpsolversCore(HalfspaceBoxQP):
@@ -167,13 +201,20 @@ class QpsolversCore(HalfspaceBoxQP):
                        "adaptive_rho_interval": _RHO_INTERVAL,
                        "raise_error": False} if backend == "osqp" else {})
 
-    def _solve(self, u_nom, a, b):
+    def _solve_fresh(self, u_nom, a, b, settings):
+        if self.backend != "osqp":  # other backends: the same call again
+            return self._solve(u_nom, a, b)
+        opts = {k: v for k, v in self._opts.items() if k != "adaptive_rho_interval"}
+        return self._solve(u_nom, a, b, {**opts, **settings})
+
+    def _solve(self, u_nom, a, b, opts=None):
+        opts = self._opts if opts is None else opts
         q = np.array([-2.0 * self.H[0] * u_nom[0], -2.0 * self.H[1] * u_nom[1], self.q_delta])
         problem = self._qpsolvers.Problem(self._P, q, np.array([[-a[0], -a[1], -1.0]]), np.array([-b]),
                                           lb=self._lb, ub=self._ub)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a failure is reported through `found` and counted
-            sol = self._qpsolvers.solve_problem(problem, solver=self.backend, **self._opts)
+            sol = self._qpsolvers.solve_problem(problem, solver=self.backend, **opts)
         info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
         iters = int(getattr(info, "iter", 0))
         if not sol.found or sol.x is None:

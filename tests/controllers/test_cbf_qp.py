@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import example, HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
@@ -66,13 +66,17 @@ qp_case = st.fixed_dictionaries({
 
 
 @pytest.mark.parametrize("core", [OSQPCore, QpsolversCore])
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(case=qp_case)
+@example(case={"lo": (0.0, 0.5), "span": (1.0, 1.0), "H": (1.0, 1.0), "slack": (100.0, 100.0),  # ADMM's rho collapsed
+               "rows": [((0.0, 0.0), (0.0, 0.0), 0.0), ((0.0, 0.0), (0.0, -0.875), 0.0)]})
 def test_every_solved_qp_is_the_closed_form_projection(core, case):
     lo = case["lo"]
     hi = (lo[0] + case["span"][0], lo[1] + case["span"][1])
     rho, rho1 = case["slack"]
-    kw = {"backend": "osqp"} if core is QpsolversCore else {}
+    # the cold-started cross-check path runs at tighter tolerances: at 1e-6 its unpolished ADMM
+    # answer can sit 2e-4 from the optimum (seen with H = (1, 0.25) and an active box edge)
+    kw = {"backend": "osqp", "eps_abs": 1e-8, "eps_rel": 1e-8} if core is QpsolversCore else {}
     qp = core(case["H"], lo, hi, rho, rho1, 1e-5, **kw)
     for u_nom, a, b in case["rows"]:  # one instance, warm-started updates in sequence
         if rho == 0:
