@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from suite_text import CONTROLLERS
 
 SUITE = """
 name = "tiny"
@@ -23,15 +24,7 @@ reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
 lane_half_width = 0.2
 x0 = [1.1, 0.2, 0.0]
 
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = { kind = "periodic", rate_hz = 20 }
-"""
+""" + CONTROLLERS
 
 
 def lanebench(*args, cwd=None):
@@ -107,12 +100,12 @@ BAD = [
     ('horizon = 0.5', 'horizon = 0.5005', "horizon"),
     ('x0 = [1.1, 0.2, 0.0]', 'x0 = [1.1, 0.2]', "x0"),
     ('x0 = [1.1, 0.2, 0.0]', 'x0 = [1.6, 0.2, 0.0]', "x0"),
-    ('kind = "lqr"\n\n', 'kind = "lqrr"\n\n', "kind"),
+    ('kind = "lqr"\n[', 'kind = "lqrr"\n[', "kind"),
     ('kind = "ellipse"', 'kind = "elipse"', "reference"),
     ('r1 = 1.3', 'r1 = nan', "r1"),
     ('x0 = [1.1, 0.2, 0.0]', 'x0 = [1.1, inf, 0.0]', "x0"),
-    ('kind = "lqr"\n\n', 'kind = "lqr"\nQ = [[1, 0, 0], [0, -1, 0], [0, 0, 1]]\n\n', "Q"),
-    ('kind = "lqr"\n\n', 'kind = "lqr"\nR = [[1, 0], [0, 0]]\n\n', "R"),
+    ('kind = "lqr"\n[', 'kind = "lqr"\nQ = [[1, 0, 0], [0, -1, 0], [0, 0, 1]]\n[', "Q"),
+    ('kind = "lqr"\n[', 'kind = "lqr"\nR = [[1, 0], [0, 0]]\n[', "R"),
     ('seeds = [0, 1]', 'seeds = "many"', "seeds"),
 ]
 
