@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 from plants.errors import LanebenchError
@@ -77,24 +78,22 @@ class _Progress:
 
 
 def cmd_run(args) -> int:
-    from compare.runner import run_suite
+    import pandas as pd
+
+    from compare.report import record_invocation
+    from compare.runner import DASK_INSTALL_HINT, dask_available, run_suite
+    from compare.store import summary_row
     from compare.suite import load_suite
     from compare.tables import comparison, render
-    import pandas as pd
-    from compare.store import summary_row
 
     if args.jobs is not None and args.jobs < 1:
         raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
     if args.seeds is not None and args.seeds < 1:
         raise LanebenchError(f"--seeds: must be at least 1, got {args.seeds}")
-    if args.dask is not None:
-        from compare.runner import DASK_INSTALL_HINT, dask_available
-        if not dask_available():
-            print(f"lanebench: error: --dask: {DASK_INSTALL_HINT}", file=sys.stderr)
-            return 2
+    if args.dask is not None and not dask_available():
+        raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
     suite = load_suite(args.suite, seeds=args.seeds)
     out = args.out or Path("lanebench-results") / suite.name
-    from compare.report import record_invocation
     out.mkdir(parents=True, exist_ok=True)
     record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh)
     bar = _Progress()
@@ -122,7 +121,6 @@ def cmd_list(args) -> int:
     import controllers
     from compare.suite import shipped_suites
     from plants import REFERENCES
-    from dataclasses import fields
 
     print("controllers:")
     for name, entry in sorted(controllers.available(check=True).items()):
