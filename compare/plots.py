@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from compare.stats import numeric  # noqa: E402
+from compare.tables import numeric  # noqa: E402
 from compare.store import load_trace  # noqa: E402
 from compare.suite import build_scenario  # noqa: E402
 from plants.errors import LanebenchError  # noqa: E402

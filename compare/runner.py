@@ -148,9 +148,10 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
         if progress:
             progress(count, total)
 
+    workers = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
     if dask is not None:
         _run_dask(todo, out, dask, jobs, finished)
-    elif todo and max(1, min(jobs or os.cpu_count() or 1, len(todo))) == 1:
+    elif todo and workers == 1:
         import compare
         if not compare.BLAS_SINGLE_THREADED:
             warnings.warn("numpy was imported before compare with multi-threaded BLAS: serial results may differ "
@@ -160,7 +161,7 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
             execute(spec, out)
             finished()
     elif todo:
-        _run_pool(todo, out, max(1, min(jobs or os.cpu_count() or 1, len(todo))), finished)
+        _run_pool(todo, out, workers, finished)
     by_id = {r["run_id"]: r for r in read_runs(out)}
     records = [by_id[r.run_id] for r in runs if r.run_id in by_id]
     ours = {r["run_id"] for r in records}

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from compare.tables import _cell
+from compare.tables import check_metrics, format_cell, numeric
 from plants.errors import LanebenchError
 
 CONFIDENCE = 0.95
@@ -31,12 +31,6 @@ PERFORMANCE_METRICS = ("rms_pos", "J_quad", "J_paper", "updates", "compute_p50_m
 STAT_METRICS = SAFETY_METRICS + PERFORMANCE_METRICS
 HIGHER_IS_BETTER = frozenset({"min_margin", "reduction_pct", "min_interevent", "median_interevent"})
 TIMING_METRICS = frozenset({"compute_p50_ms", "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s"})
-
-
-def numeric(col: pd.Series) -> np.ndarray:
-    """A summary column as floats (True/False -> 1/0, "inf" -> inf, blanks -> NaN)."""
-    return pd.to_numeric(col.replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}),
-                         errors="coerce").to_numpy(dtype=float)
 
 
 def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES,
@@ -120,9 +114,7 @@ def _groups(summary: pd.DataFrame):
 def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_SEED) -> pd.DataFrame:
     """One row per (scenario, controller): runs, failed, n (runs with metrics), the violation rate
     with its Wilson interval, and <metric>_mean, _median, _ci_lo, _ci_hi for each metric."""
-    unknown = [m for m in metrics if m not in summary.columns]
-    if unknown:
-        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(summary.columns[6:])}")
+    check_metrics(summary, metrics)
     rows = []
     for (scenario, controller), group, done in _groups(summary):
         n = len(done)
@@ -175,7 +167,7 @@ def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.Dat
 
 
 def _fmt(x: float) -> str:
-    return _cell(float(x))
+    return format_cell(float(x))
 
 
 def _best(values: pd.Series, higher: bool) -> pd.Series:

@@ -82,7 +82,7 @@ class Suite:
     seeds: tuple[int, ...]
     scenarios: tuple[tuple[str, dict], ...]  # (id, resolved scenario spec of the row, before any sweep)
     controllers: tuple[tuple[str, dict], ...]  # (id, resolved controller spec)
-    cases: tuple[tuple[Case, ...], ...] = ()  # per scenario: its samples (sweep draws x seeds)
+    cases: tuple[tuple[Case, ...], ...]  # per scenario: its samples (the row once per seed, or sweep draws x seeds)
     seed: int = 0
 
     def runs(self) -> list[RunSpec]:
@@ -90,9 +90,8 @@ class Suite:
 
         Paired design: every controller of a scenario runs the same cases (same spec, same seed).
         """
-        cases = self.cases or tuple(tuple(Case(0, s, s, spec) for s in self.seeds) for _, spec in self.scenarios)
         return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw)
-                for (sid, _), scases in zip(self.scenarios, cases) for cid, cspec in self.controllers
+                for (sid, _), scases in zip(self.scenarios, self.cases) for cid, cspec in self.controllers
                 for case in scases]
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from plants.errors import LanebenchError
@@ -30,28 +31,40 @@ def load_summary(out: Path) -> pd.DataFrame:
     return pd.read_csv(path)
 
 
+def numeric(col: pd.Series) -> np.ndarray:
+    """A summary column as floats (True/False -> 1/0, "inf" -> inf, blanks -> NaN)."""
+    return pd.to_numeric(col.replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}),
+                         errors="coerce").to_numpy(dtype=float)
+
+
+def check_metrics(summary: pd.DataFrame, metrics) -> None:
+    """Raise LanebenchError naming the first metric that is not a summary column."""
+    unknown = [m for m in metrics if m not in summary.columns]
+    if unknown:
+        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(summary.columns[6:])}")
+
+
 def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
     """Median of each metric over the ok and diverged runs of each (scenario, controller), in first-seen order.
 
     ``violated`` becomes the fraction of runs that left the lane; ``runs`` counts all runs and
     ``failed`` those whose status is not ok.
     """
-    unknown = [m for m in metrics if m not in summary.columns]
-    if unknown:
-        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(summary.columns[6:])}")
+    check_metrics(summary, metrics)
     rows = []
     for (scenario, controller), group in summary.groupby(["scenario", "controller"], sort=False):
         done = group[group["status"] != "error"]
         row = {"scenario": scenario, "controller": controller, "runs": len(group),
                "failed": int((group["status"] != "ok").sum())}
         for m in metrics:
-            col = pd.to_numeric(done[m].replace({True: 1.0, False: 0.0}), errors="coerce")
+            col = pd.Series(numeric(done[m]))
             row[m] = col.mean() if m == "violated" else col.median()
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def _cell(value) -> str:
+def format_cell(value) -> str:
+    """A table cell: '–' for NaN, integers without decimals, 4 significant digits otherwise."""
     if isinstance(value, str):
         return value
     if value is None or (isinstance(value, float) and math.isnan(value)):
@@ -69,7 +82,7 @@ def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = Non
     if fmt == "csv":
         return table.to_csv(index=False)
     header = [LABELS.get(c, c) for c in table.columns]
-    body = [[_cell(v) for v in row] for row in table.itertuples(index=False)]
+    body = [[format_cell(v) for v in row] for row in table.itertuples(index=False)]
     marks = bold.to_numpy(dtype=bool) if bold is not None else None
     if fmt == "md":
         if marks is not None:
