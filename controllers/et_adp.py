@@ -36,11 +36,10 @@ from typing import Literal, Optional
 import numpy as np
 
 from controllers.base import Controller, Problem
-from controllers.lqr import check_weights
+from controllers.lqr import IDENTITY3, check_weights
 from controllers.registry import register
 from plants.errors import ConfigError
 
-_I3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 _TAU = 2.0 * math.pi
 
 
@@ -150,7 +149,7 @@ class EtADP(Controller):
         alpha_2: float = 0.08
         alpha: float = 5.0
         gamma: float = 0.001
-        Q: tuple[tuple[float, ...], ...] = _I3
+        Q: tuple[tuple[float, ...], ...] = IDENTITY3
         R: tuple[float, float] = (1.0, 1.0)
         ubar: Optional[tuple[float, float]] = None
         k_p: float = 3.5

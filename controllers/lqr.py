@@ -21,8 +21,8 @@ from controllers.base import Controller, Problem
 from controllers.registry import register
 from plants.errors import ConfigError
 
-_I3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-_I2 = ((1.0, 0.0), (0.0, 1.0))
+IDENTITY3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+IDENTITY2 = ((1.0, 0.0), (0.0, 1.0))
 
 
 def error_model(v_d: float, w_d: float) -> tuple[np.ndarray, np.ndarray]:
@@ -53,8 +53,8 @@ def check_weights(Q: np.ndarray, R: np.ndarray, n: int = 3, m: int = 2) -> None:
         raise ConfigError("R", R.tolist(), "must be positive definite")
 
 
-def lqr_gain(v_d: float, w_d: float, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """K (2x3) of ``control.lqr`` on the error model at (v_d [m/s], w_d [rad/s]).
+def riccati(v_d: float, w_d: float, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K (2x3), P (3x3)) of ``control.lqr`` on the error model at (v_d [m/s], w_d [rad/s]).
 
     Raises ConfigError when the model is not stabilisable there (its eigenvalues 0, +-i w_d
     all lie on the imaginary axis, so stabilisable means controllable; it fails at v_d = w_d = 0).
@@ -63,8 +63,36 @@ def lqr_gain(v_d: float, w_d: float, Q: np.ndarray, R: np.ndarray) -> np.ndarray
     if np.linalg.matrix_rank(control.ctrb(A, B)) < 3:
         raise ConfigError("reference", {"v_d": v_d, "w_d": w_d},
                           "linearised error model not stabilisable here (e_y is unreachable)")
-    K, _, _ = control.lqr(A, B, Q, R)
-    return np.asarray(K)
+    K, P, _ = control.lqr(A, B, Q, R)
+    return np.asarray(K), np.asarray(P)
+
+
+class PhaseSchedule:
+    """Rows of numbers at knots + 1 evenly spaced points of one reference period [s], read back by
+    linear interpolation in the phase t mod period (scalar code: cheap enough for every step)."""
+
+    def __init__(self, period: float, rows):
+        self.period = period
+        self.rows = [tuple(float(v) for v in row) for row in rows]
+        self.knots = len(self.rows) - 1
+
+    def __call__(self, t: float) -> tuple[float, ...]:
+        pos = (t % self.period) / self.period * self.knots
+        i = min(int(pos), self.knots - 1)
+        a, b, f = self.rows[i], self.rows[i + 1], pos - i
+        return tuple(ai + f * (bi - ai) for ai, bi in zip(a, b))
+
+
+def riccati_schedule(reference, Q: np.ndarray, R: np.ndarray, knots: int,
+                     frozen: bool = False) -> tuple[PhaseSchedule, PhaseSchedule]:
+    """K (2x3) and P (3x3), flattened row-major, at ``knots`` + 1 points of one reference period, or
+    everywhere at the period's mean (v_d, w_d) when ``frozen``: never a Riccati solve in the loop."""
+    uss = reference.feedforwards(np.linspace(0.0, reference.period, knots + 1))
+    if frozen:
+        uss[:] = uss[:-1].mean(axis=0)
+    solutions = [riccati(v_d, w_d, Q, R) for v_d, w_d in uss]
+    return (PhaseSchedule(reference.period, [K.ravel() for K, _ in solutions]),
+            PhaseSchedule(reference.period, [P.ravel() for _, P in solutions]))
 
 
 @register("lqr")
@@ -76,8 +104,8 @@ class LQR(Controller):
         """Q: state weight (3x3, PSD); R: input weight (2x2, PD); schedule: scheduled or frozen gains;
         knots: gain-schedule points per reference period."""
 
-        Q: tuple[tuple[float, ...], ...] = _I3
-        R: tuple[tuple[float, ...], ...] = _I2
+        Q: tuple[tuple[float, ...], ...] = IDENTITY3
+        R: tuple[tuple[float, ...], ...] = IDENTITY2
         schedule: Literal["scheduled", "frozen"] = "scheduled"
         knots: int = 128
 
@@ -92,22 +120,9 @@ class LQR(Controller):
 
     def reset(self, problem: Problem, *, seed: int) -> None:
         super().reset(problem, seed=seed)
-        ref = problem.reference
-        Q, R = np.array(self.config.Q), np.array(self.config.R)
-        phase = np.linspace(0.0, ref.period, self.config.knots + 1)
-        uss = ref.feedforwards(phase)
-        if self.config.schedule == "frozen":
-            uss[:] = uss[:-1].mean(axis=0)
-        self._gains = [tuple(lqr_gain(v_d, w_d, Q, R).ravel().tolist()) for v_d, w_d in uss]
-        self._period = ref.period
-        self._knots = self.config.knots
-
-    def gain(self, t: float) -> tuple[float, ...]:
-        """K(t) flattened row-major (2x3), interpolated linearly in the reference phase."""
-        pos = (t % self._period) / self._period * self._knots
-        i = min(int(pos), self._knots - 1)
-        a, b, f = self._gains[i], self._gains[i + 1], pos - i
-        return tuple(ai + f * (bi - ai) for ai, bi in zip(a, b))
+        cfg = self.config
+        self.gain, _ = riccati_schedule(problem.reference, np.array(cfg.Q), np.array(cfg.R), cfg.knots,
+                                        frozen=cfg.schedule == "frozen")  # gain(t): K(t) flattened (2x3)
 
     def update(self, t, x):
         ref = self.problem.reference

@@ -52,17 +52,14 @@ from time import perf_counter
 from typing import Literal, Optional
 
 import casadi as ca
-import control
 import numpy as np
 
 from controllers.base import Controller, Problem
-from controllers.lqr import LQR, error_model
+from controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedule
 from controllers.registry import register
 from controllers.triggers import make_trigger
 from plants.errors import ConfigError
 
-_I3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-_I2 = ((1.0, 0.0), (0.0, 1.0))
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # P_N entries in the parameter vector
 
 
@@ -256,8 +253,8 @@ class NMPC(Controller):
         N: int = 20
         delta: float = 0.05
         substeps: int = 1
-        Q: tuple[tuple[float, ...], ...] = _I3
-        R: tuple[tuple[float, ...], ...] = _I2
+        Q: tuple[tuple[float, ...], ...] = IDENTITY3
+        R: tuple[tuple[float, ...], ...] = IDENTITY2
         lane: Literal["off", "soft", "hard"] = "off"
         lane_margin: float = 0.02
         slack_weight: float = 1000.0
@@ -317,26 +314,12 @@ class NMPC(Controller):
     def _terminal_schedule(self, ref) -> None:
         """P_N at ``knots`` points of one reference period (continuous-time Riccati, python-control)."""
         cfg = self.config
-        Q, R = np.array(cfg.Q), np.array(cfg.R)
-        self._period = ref.period
-        rows = []
-        for v_d, w_d in ref.feedforwards(np.linspace(0.0, ref.period, cfg.knots + 1)):
-            try:
-                _, S, _ = control.lqr(*error_model(v_d, w_d), Q, R)
-            except (np.linalg.LinAlgError, ValueError) as exc:
-                raise ConfigError("reference", ref.params(),
-                                  f"no Riccati terminal cost at v_d = {v_d:.4g}, w_d = {w_d:.4g}: {exc}") from None
-            S = np.asarray(S)
-            rows.append([S[i, j] for i, j in _TRIU])
-        self._P_table = np.array(rows)
+        _, self._P_schedule = riccati_schedule(ref, np.array(cfg.Q), np.array(cfg.R), cfg.knots)
 
     def terminal_weight_at(self, t: float) -> np.ndarray:
         """Upper triangle of P_N at time t [s], interpolated linearly in the reference phase."""
-        knots = self.config.knots
-        pos = (t % self._period) / self._period * knots
-        i = min(int(pos), knots - 1)
-        f = pos - i
-        return (1.0 - f) * self._P_table[i] + f * self._P_table[i + 1]
+        P = self._P_schedule(t)
+        return np.array([P[3 * i + j] for i, j in _TRIU])
 
     def parameters(self, t: float, x) -> np.ndarray:
         """The parameter vector p at time t [s] for measured state x (layout in ``OCP``).

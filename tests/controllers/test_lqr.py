@@ -3,7 +3,7 @@ import pytest
 from scipy.linalg import solve_continuous_are
 
 import controllers
-from controllers.lqr import error_model, lqr_gain
+from controllers.lqr import error_model, riccati
 from plants import ConfigError
 
 
@@ -12,7 +12,7 @@ def test_gain_matches_scipy_care(v_d, w_d):
     Q, R = np.diag([1.0, 2.0, 0.5]), np.diag([1.0, 3.0])
     A, B = error_model(v_d, w_d)
     P = solve_continuous_are(A, B, Q, R)
-    np.testing.assert_allclose(lqr_gain(v_d, w_d, Q, R), np.linalg.solve(R, B.T @ P), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(riccati(v_d, w_d, Q, R)[0], np.linalg.solve(R, B.T @ P), rtol=1e-8, atol=1e-10)
 
 
 def test_error_model_is_the_jacobian_of_the_nonlinear_error_dynamics():
@@ -32,7 +32,7 @@ def test_error_model_is_the_jacobian_of_the_nonlinear_error_dynamics():
 
 def test_not_stabilisable_at_zero_speed_says_so():
     with pytest.raises(ConfigError, match="stabilisable"):
-        lqr_gain(0.0, 0.0, np.eye(3), np.eye(2))
+        riccati(0.0, 0.0, np.eye(3), np.eye(2))
 
 
 @pytest.mark.parametrize("params, field", [
@@ -58,7 +58,7 @@ def test_scheduled_gain_interpolates_between_knots_and_frozen_is_constant():
     ref = problem.reference
     t = 0.3 * ref.period / 64 + 5 * ref.period / 64  # between knots 5 and 6
     v_d, w_d = ref.feedforward(t)
-    exact = lqr_gain(v_d, w_d, np.eye(3), np.eye(2)).ravel()
+    exact = riccati(v_d, w_d, np.eye(3), np.eye(2))[0].ravel()
     np.testing.assert_allclose(lqr.gain(t), exact, atol=5e-3)
     frozen = controllers.make("lqr", schedule="frozen")
     frozen.reset(problem, seed=0)
