@@ -31,10 +31,10 @@ import osqp  # noqa: E402
 import qpsolvers  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 
-import controllers  # noqa: E402
-from compare.simulate import simulate  # noqa: E402
-from compare.suite import build_scenario, load_suite  # noqa: E402
-from controllers.base import Problem  # noqa: E402
+from lanebench import controllers  # noqa: E402
+from lanebench.compare.simulate import simulate  # noqa: E402
+from lanebench.compare.suite import build_scenario, load_suite  # noqa: E402
+from lanebench.controllers.base import Problem  # noqa: E402
 
 SETTINGS = {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": True, "verbose": False,
             "adaptive_rho_interval": 25}  # as the filter sets them

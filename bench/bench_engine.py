@@ -18,10 +18,10 @@ import tempfile
 import time
 from dataclasses import dataclass
 
-import controllers
-from compare import simulate
-from controllers import Controller
-from plants import Ellipse, Limits, Scenario
+from lanebench import controllers
+from lanebench.compare import simulate
+from lanebench.controllers import Controller
+from lanebench.plants import Ellipse, Limits, Scenario
 
 STEPS, DT = 20_000, 1e-3
 
@@ -72,7 +72,7 @@ def main() -> None:
     lqr = best_of(lambda: simulate(controllers.make("lqr"), scenario), repeats=5)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "compare", "run", "paper", "--out", tmp], check=True,
+        subprocess.run([sys.executable, "-m", "lanebench", "run", "paper", "--out", tmp], check=True,
                        capture_output=True)
         suite = time.perf_counter() - t0
     print("| what (20,000 steps, dt = 1 ms) | wall [ms] | ratio to hand RK4 |")

@@ -16,9 +16,9 @@ from datetime import datetime, timezone
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import controllers  # noqa: E402
-from compare.simulate import simulate  # noqa: E402
-from compare.suite import build_scenario, load_suite  # noqa: E402
+from lanebench import controllers  # noqa: E402
+from lanebench.compare.simulate import simulate  # noqa: E402
+from lanebench.compare.suite import build_scenario, load_suite  # noqa: E402
 
 ROWS = ("et_adp", "et_adp_cbf", "adp_periodic", "lqr")
 

@@ -24,11 +24,11 @@ from time import perf_counter  # noqa: E402
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
-from compare.simulate import simulate  # noqa: E402
-from controllers import make  # noqa: E402
-from controllers.base import Problem  # noqa: E402
-from controllers.nmpc import discrete_model, terminal_weight, tracking_error  # noqa: E402
-from plants import Ellipse, Limits, Scenario  # noqa: E402
+from lanebench.compare.simulate import simulate  # noqa: E402
+from lanebench.controllers import make  # noqa: E402
+from lanebench.controllers.base import Problem  # noqa: E402
+from lanebench.controllers.nmpc import discrete_model, terminal_weight, tracking_error  # noqa: E402
+from lanebench.plants import Ellipse, Limits, Scenario  # noqa: E402
 
 PAPER = Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.04, 6.04))
 METHODS = {

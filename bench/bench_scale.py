@@ -20,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from compare.runner import run_suite
-from compare.suite import load_suite, resolve_path
+from lanebench.compare.runner import run_suite
+from lanebench.compare.suite import load_suite, resolve_path
 
 ROBUSTNESS = resolve_path("robustness")
 
@@ -49,8 +49,8 @@ def timed(suite_path: Path, out: Path, jobs: int) -> tuple[float, float, int]:
 
 RSS_CHILD = """
 import resource, sys
-from compare.runner import run_suite
-from compare.suite import load_suite
+from lanebench.compare.runner import run_suite
+from lanebench.compare.suite import load_suite
 run_suite(load_suite(sys.argv[1]), sys.argv[2], jobs=1, fresh=True)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 """

@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-import controllers
+from lanebench import controllers
 
-from compare.cli import main as lanebench
-from compare.runner import run_suite
-from compare.store import read_runs
-from compare.suite import build_scenario, load_suite
+from lanebench.compare.cli import main as lanebench
+from lanebench.compare.runner import run_suite
+from lanebench.compare.store import read_runs
+from lanebench.compare.suite import build_scenario, load_suite
 
 SEEDS = 10
 PAPER_ROWS = ("et_adp", "et_adp_cbf", "adp_periodic")
@@ -196,7 +196,7 @@ delta = inf), and the guards end the run at the first non-finite value, see the 
 
 def initial_barrier() -> tuple[float, float]:
     """h_cbf (paper mode) and B = k_p s / h at the paper's x0, as the controller evaluates them."""
-    from controllers.base import Problem
+    from lanebench.controllers.base import Problem
     scenario = build_scenario(load_suite("paper").scenarios[0][1])
     ctrl = controllers.make("et_adp")
     ctrl.reset(Problem.from_scenario(scenario), seed=0)

@@ -10,7 +10,8 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from plants.errors import LanebenchError
+from lanebench import __version__
+from lanebench.plants.errors import LanebenchError
 
 DEFAULT_SUITE = "paper"
 
@@ -18,6 +19,7 @@ DEFAULT_SUITE = "paper"
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lanebench", description="Compare safe lane-following controllers "
                                 "for a unicycle robot on one shared plant, lane and reference.")
+    p.add_argument("--version", action="version", version=f"lanebench {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a suite and print its comparison table")
@@ -80,11 +82,11 @@ class _Progress:
 def cmd_run(args) -> int:
     import pandas as pd
 
-    from compare.report import record_invocation
-    from compare.runner import DASK_INSTALL_HINT, dask_available, run_suite
-    from compare.store import summary_row
-    from compare.suite import load_suite
-    from compare.tables import comparison, render
+    from lanebench.compare.report import record_invocation
+    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite
+    from lanebench.compare.store import summary_row
+    from lanebench.compare.suite import load_suite
+    from lanebench.compare.tables import comparison, render
 
     if args.jobs is not None and args.jobs < 1:
         raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
@@ -118,9 +120,9 @@ def cmd_run(args) -> int:
 
 
 def cmd_list(args) -> int:
-    import controllers
-    from compare.suite import shipped_suites
-    from plants import REFERENCES
+    from lanebench import controllers
+    from lanebench.compare.suite import shipped_suites
+    from lanebench.plants import REFERENCES
 
     print("controllers:")
     for name, entry in sorted(controllers.available(check=True).items()):
@@ -136,14 +138,14 @@ def cmd_list(args) -> int:
 
 
 def cmd_table(args) -> int:
-    from compare.tables import DEFAULT_METRICS, comparison, load_summary, render
+    from lanebench.compare.tables import DEFAULT_METRICS, comparison, load_summary, render
     summary = load_summary(args.dir)
     if not args.stats:
         if args.baseline:
             raise LanebenchError("--baseline: needs --stats")
         print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format), end="")
         return 0
-    from compare import stats
+    from lanebench.compare import stats
     metrics = args.metrics or stats.STAT_METRICS
     cells, bold = stats.stats_table(stats.describe(summary, metrics), metrics)
     print(render(cells, args.format, bold), end="")
@@ -154,14 +156,14 @@ def cmd_table(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from compare.report import write_report
+    from lanebench.compare.report import write_report
     print(write_report(args.dir, args.baseline, args.dest))
     return 0
 
 
 def cmd_plot(args) -> int:
-    from compare import plots
-    from compare.tables import load_summary
+    from lanebench.compare import plots
+    from lanebench.compare.tables import load_summary
     if args.run:
         paths = plots.plot_run(args.dir, args.run, args.dest, tuple(args.format))
     else:

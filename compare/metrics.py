@@ -12,8 +12,8 @@ import math
 import numpy as np
 from scipy.special import xlogy
 
-from compare.simulate import Trace
-from plants import Scenario
+from lanebench.compare.simulate import Trace
+from lanebench.plants import Scenario
 
 K_P = 3.5  # barrier gain k_p of B(z) = k_p s(z) / h (Table I / Sec. V)
 METRIC_Q = np.eye(3)  # Q = I3 of Table I

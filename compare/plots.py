@@ -25,10 +25,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from compare.tables import numeric  # noqa: E402
-from compare.store import load_trace  # noqa: E402
-from compare.suite import build_scenario  # noqa: E402
-from plants.errors import LanebenchError  # noqa: E402
+from lanebench.compare.tables import numeric  # noqa: E402
+from lanebench.compare.store import load_trace  # noqa: E402
+from lanebench.compare.suite import build_scenario  # noqa: E402
+from lanebench.plants.errors import LanebenchError  # noqa: E402
 
 FORMATS = ("png", "pdf")
 BOUNDARY_POINTS = 2000  # samples of the centreline and its boundaries

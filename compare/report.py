@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from compare import plots, stats
-from compare.store import atomic_write, read_runs
-from compare.tables import load_summary, render
+from lanebench.compare import plots, stats
+from lanebench.compare.store import atomic_write, read_runs
+from lanebench.compare.tables import load_summary, render
 
 INVOCATION = "invocation.json"
 

@@ -19,12 +19,12 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable
 
-import controllers
-from compare.metrics import metrics
-from compare.simulate import simulate
-from compare.store import finished_ids, provenance, read_runs, write_run, write_summary
-from compare.suite import RunSpec, Suite, SuiteError, build_scenario
-from plants.errors import LanebenchError
+from lanebench import controllers
+from lanebench.compare.metrics import metrics
+from lanebench.compare.simulate import simulate
+from lanebench.compare.store import finished_ids, provenance, read_runs, write_run, write_summary
+from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_scenario
+from lanebench.plants.errors import LanebenchError
 
 
 def run_one(spec: RunSpec) -> tuple[dict, object]:
@@ -152,9 +152,9 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     if dask is not None:
         _run_dask(todo, out, dask, jobs, finished)
     elif todo and workers == 1:
-        import compare
-        if not compare.BLAS_SINGLE_THREADED:
-            warnings.warn("numpy was imported before compare with multi-threaded BLAS: serial results may differ "
+        import lanebench
+        if not lanebench.BLAS_SINGLE_THREADED:
+            warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
                           "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
                           stacklevel=2)
         for spec in todo:
@@ -174,9 +174,9 @@ def _pool_context():
     with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
     about 2 s each). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
     get one BLAS thread from the environment."""
-    import compare
+    import lanebench
     if ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
-            and compare.BLAS_SINGLE_THREADED):  # forked workers inherit the parent's BLAS threads
+            and lanebench.BLAS_SINGLE_THREADED):  # forked workers inherit the parent's BLAS threads
         return multiprocessing.get_context("fork")
     return multiprocessing.get_context("spawn")
 

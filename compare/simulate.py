@@ -19,8 +19,8 @@ from time import perf_counter
 
 import numpy as np
 
-from controllers.base import Controller, Problem
-from plants import Scenario
+from lanebench.controllers.base import Controller, Problem
+from lanebench.plants import Scenario
 
 NOISE_STREAM = 7919  # second SeedSequence word of the measurement-noise stream: shared by all controllers
 

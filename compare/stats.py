@@ -20,8 +20,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from compare.tables import check_metrics, format_cell, numeric
-from plants.errors import LanebenchError
+from lanebench.compare.tables import check_metrics, format_cell, numeric
+from lanebench.plants.errors import LanebenchError
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000

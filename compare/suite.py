@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-import controllers
-from plants import Limits, Scenario, make_reference
-from plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
+from lanebench import controllers
+from lanebench.plants import Limits, Scenario, make_reference
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
 SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
@@ -96,8 +96,8 @@ class Suite:
 
 
 def shipped_suites() -> dict[str, Path]:
-    """Suites shipped in ``bench/suites`` by name."""
-    folder = resources.files("bench") / "suites"
+    """Suites shipped as ``lanebench.suites`` package data (``bench/suites`` in the source tree), by name."""
+    folder = resources.files("lanebench.suites")
     return {p.name[:-5]: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
 
 

@@ -1,11 +1,11 @@
 """Controllers: the interface, triggers, the registry and one file per built-in.
 
-Imports ``plants`` only; built-in controllers are imported on first use.
+Imports ``lanebench.plants`` only; built-in controllers are imported on first use.
 """
 
-from controllers.base import Controller, NoConfig, Problem
-from controllers.registry import ENTRY_POINT_GROUP, PluginError, available, get, make, register
-from controllers.triggers import EveryStep, Periodic, StateError, Trigger, make_trigger
+from lanebench.controllers.base import Controller, NoConfig, Problem
+from lanebench.controllers.registry import ENTRY_POINT_GROUP, PluginError, available, get, make, register
+from lanebench.controllers.triggers import EveryStep, Periodic, StateError, Trigger, make_trigger
 
 __all__ = [
     "Controller", "NoConfig", "Problem", "ENTRY_POINT_GROUP", "PluginError", "available", "get", "make",

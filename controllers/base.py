@@ -8,10 +8,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from controllers.config import build_config, config_dict
-from controllers.triggers import Trigger, make_trigger
-from plants import Lane, Limits, Reference, Unicycle
-from plants.errors import ConfigError
+from lanebench.controllers.config import build_config, config_dict
+from lanebench.controllers.triggers import Trigger, make_trigger
+from lanebench.plants import Lane, Limits, Reference, Unicycle
+from lanebench.plants.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -44,9 +44,9 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
-from controllers.base import Controller, Problem
-from controllers.registry import make, register
-from plants.errors import ConfigError, LanebenchError, UnknownNameError
+from lanebench.controllers.base import Controller, Problem
+from lanebench.controllers.registry import make, register
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
 
 # OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
 # QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.

@@ -12,7 +12,7 @@ import math
 import types
 import typing
 
-from plants.errors import ConfigError, did_you_mean
+from lanebench.plants.errors import ConfigError, did_you_mean
 
 
 def build_config(cls: type, params: dict, where: str = ""):

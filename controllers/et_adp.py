@@ -35,10 +35,10 @@ from typing import Literal, Optional
 
 import numpy as np
 
-from controllers.base import Controller, Problem
-from controllers.lqr import IDENTITY3, check_weights
-from controllers.registry import register
-from plants.errors import ConfigError
+from lanebench.controllers.base import Controller, Problem
+from lanebench.controllers.lqr import IDENTITY3, check_weights
+from lanebench.controllers.registry import register
+from lanebench.plants.errors import ConfigError
 
 _TAU = 2.0 * math.pi
 

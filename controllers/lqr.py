@@ -17,9 +17,9 @@ from typing import Literal
 import control
 import numpy as np
 
-from controllers.base import Controller, Problem
-from controllers.registry import register
-from plants.errors import ConfigError
+from lanebench.controllers.base import Controller, Problem
+from lanebench.controllers.registry import register
+from lanebench.plants.errors import ConfigError
 
 IDENTITY3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 IDENTITY2 = ((1.0, 0.0), (0.0, 1.0))

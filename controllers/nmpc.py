@@ -54,11 +54,11 @@ from typing import Literal, Optional
 import casadi as ca
 import numpy as np
 
-from controllers.base import Controller, Problem
-from controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedule
-from controllers.registry import register
-from controllers.triggers import make_trigger
-from plants.errors import ConfigError
+from lanebench.controllers.base import Controller, Problem
+from lanebench.controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedule
+from lanebench.controllers.registry import register
+from lanebench.controllers.triggers import make_trigger
+from lanebench.plants.errors import ConfigError
 
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # P_N entries in the parameter vector
 

@@ -14,15 +14,15 @@ import traceback
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
-from plants.errors import LanebenchError, UnknownNameError
+from lanebench.plants.errors import LanebenchError, UnknownNameError
 
 ENTRY_POINT_GROUP = "lanebench.controllers"
 
 _BUILTINS = {
-    "lqr": "controllers.lqr:LQR",
-    "nmpc": "controllers.nmpc:NMPC",
-    "et_adp": "controllers.et_adp:EtADP",
-    "cbf_qp": "controllers.cbf_qp:CBFQP",
+    "lqr": "lanebench.controllers.lqr:LQR",
+    "nmpc": "lanebench.controllers.nmpc:NMPC",
+    "et_adp": "lanebench.controllers.et_adp:EtADP",
+    "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
 }
 _REGISTERED: dict[str, type] = {}
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -51,7 +51,7 @@ class Entry:
             self.error = f"{type(exc).__name__}: {exc}"
             raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "
                               f"{self.error}\n{traceback.format_exc()}") from exc
-        from controllers.base import Controller
+        from lanebench.controllers.base import Controller
         if not (isinstance(cls, type) and issubclass(cls, Controller)):
             self.error = f"{self.target} is not a Controller subclass"
             raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")

@@ -13,9 +13,9 @@ import re
 
 import numpy as np
 
-from controllers.base import Controller, Problem
-from plants import Ellipse, Limits, Scenario
-from plants.errors import ConfigError, LanebenchError
+from lanebench.controllers.base import Controller, Problem
+from lanebench.plants import Ellipse, Limits, Scenario
+from lanebench.plants.errors import ConfigError, LanebenchError
 
 
 class ConformanceError(LanebenchError, AssertionError):

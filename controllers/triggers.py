@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from plants.errors import ConfigError, UnknownNameError
+from lanebench.plants.errors import ConfigError, UnknownNameError
 
 
 class Trigger:

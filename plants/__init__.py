@@ -3,11 +3,11 @@
 Imports nothing else of lanebench.
 """
 
-from plants.errors import ConfigError, LanebenchError, UnknownNameError
-from plants.lane import Lane
-from plants.references import REFERENCES, Circle, Ellipse, FigureEight, Reference, Sine, make_reference
-from plants.scenario import Scenario
-from plants.unicycle import Limits, Unicycle
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
+from lanebench.plants.lane import Lane
+from lanebench.plants.references import REFERENCES, Circle, Ellipse, FigureEight, Reference, Sine, make_reference
+from lanebench.plants.scenario import Scenario
+from lanebench.plants.unicycle import Limits, Unicycle
 
 __all__ = [
     "ConfigError", "LanebenchError", "UnknownNameError", "Lane", "REFERENCES", "Circle", "Ellipse",

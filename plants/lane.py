@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plants.errors import ConfigError
-from plants.references import Reference
+from lanebench.plants.errors import ConfigError
+from lanebench.plants.references import Reference
 
 MODES = ("paper", "geometric")
 

@@ -20,7 +20,7 @@ from typing import ClassVar
 import numpy as np
 from scipy.spatial import cKDTree
 
-from plants.errors import ConfigError, UnknownNameError, did_you_mean
+from lanebench.plants.errors import ConfigError, UnknownNameError, did_you_mean
 
 _SCALAR = math
 _ARRAY = np

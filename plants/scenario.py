@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plants.errors import ConfigError
-from plants.lane import Lane
-from plants.references import Reference
-from plants.unicycle import Limits, Unicycle
+from lanebench.plants.errors import ConfigError
+from lanebench.plants.lane import Lane
+from lanebench.plants.references import Reference
+from lanebench.plants.unicycle import Limits, Unicycle
 
 
 def _finite_vector(name: str, value, n: int) -> tuple[float, ...]:

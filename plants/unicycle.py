@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError
 
 
 @dataclass(frozen=True)

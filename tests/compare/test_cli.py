@@ -28,7 +28,7 @@ x0 = [1.1, 0.2, 0.0]
 
 
 def lanebench(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "compare", *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "lanebench", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd, timeout=300)
 
 
@@ -144,7 +144,7 @@ def test_a_failing_controller_is_a_status_and_the_other_runs_go_on(tmp_path):
         "        return (1.0, 1.0)\n")
     suite = tmp_path / "s.toml"
     suite.write_text(SUITE + '\n[[controllers]]\nid = "explodes"\nkind = "explodes"\n')
-    code = ("import sys; sys.path.insert(0, %r); import failing_plugin; from compare.cli import main; "
+    code = ("import sys; sys.path.insert(0, %r); import failing_plugin; from lanebench.compare.cli import main; "
             "sys.exit(main(['run', %r, '--out', %r, '--jobs', '1']))") % (str(tmp_path), str(suite),
                                                                           str(tmp_path / "out"))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

@@ -3,10 +3,10 @@
 import pandas as pd
 import pytest
 
-from compare import cli, runner
-from compare.runner import run_suite
-from compare.stats import TIMING_METRICS
-from compare.suite import load_suite
+from lanebench.compare import cli, runner
+from lanebench.compare.runner import run_suite
+from lanebench.compare.stats import TIMING_METRICS
+from lanebench.compare.suite import load_suite
 from suite_text import suite_toml
 
 NOISY = "lane_half_width = 0.2\nnoise_std = [0.01, 0.01, 0.01]\ndisturbance = [0.1, 0.2]\n"
@@ -50,7 +50,7 @@ def test_serial_pool_and_dask_agree(suite_file, tmp_path):
     pd.testing.assert_frame_equal(a, results_without_timing(tmp_path / "dask"))
     # and the traces themselves, not just the metrics
     import numpy as np
-    from compare.store import load_trace
+    from lanebench.compare.store import load_trace
     for rid in a["run_id"][:4]:
         for other in ("pool", "dask"):
             t1, t2 = load_trace(tmp_path / "serial", rid), load_trace(tmp_path / other, rid)
@@ -70,6 +70,6 @@ def test_dask_missing_exits_2_with_install_hint(suite_file, tmp_path, monkeypatc
 def test_unreachable_scheduler_is_an_error(suite_file, tmp_path, monkeypatch):
     pytest.importorskip("distributed")
     monkeypatch.setattr(runner, "DASK_CONNECT_TIMEOUT", "1s")
-    from plants.errors import LanebenchError
+    from lanebench.plants.errors import LanebenchError
     with pytest.raises(LanebenchError, match="cannot reach"):
         run_suite(load_suite(str(suite_file)), tmp_path / "y", dask="tcp://127.0.0.1:9")

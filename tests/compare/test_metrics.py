@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from compare.metrics import actuator_penalty, barrier_penalty, metrics
-from compare.simulate import Trace
-from plants import Circle, Limits, Scenario
+from lanebench.compare.metrics import actuator_penalty, barrier_penalty, metrics
+from lanebench.compare.simulate import Trace
+from lanebench.plants import Circle, Limits, Scenario
 
 R0, W, DT = 1.0, 1.0, 0.01
 

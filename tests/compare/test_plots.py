@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from compare import plots
-from compare.runner import run_suite
-from compare.store import load_trace
-from compare.suite import build_scenario, load_suite
-from compare.tables import load_summary
+from lanebench.compare import plots
+from lanebench.compare.runner import run_suite
+from lanebench.compare.store import load_trace
+from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.compare.tables import load_summary
 from suite_text import suite_toml
 
 SUITE = suite_toml("tiny", """
@@ -87,6 +87,6 @@ def test_suite_figures(results, tmp_path):
 
 def test_unknown_run_is_an_error(results):
     out, _ = results
-    from plants.errors import LanebenchError
+    from lanebench.plants.errors import LanebenchError
     with pytest.raises(LanebenchError, match="no run 'nope'"):
         plots.plot_run(out, "nope")

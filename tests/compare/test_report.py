@@ -4,8 +4,8 @@ import shlex
 
 import pandas as pd
 
-from compare import cli
-from compare.stats import TIMING_METRICS
+from lanebench.compare import cli
+from lanebench.compare.stats import TIMING_METRICS
 from suite_text import suite_toml
 
 SUITE = suite_toml("rep", """

@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from compare.runner import run_suite
-from compare.stats import TIMING_METRICS
-from compare.store import finished_ids, load_trace
-from compare.suite import load_suite
+from lanebench.compare.runner import run_suite
+from lanebench.compare.stats import TIMING_METRICS
+from lanebench.compare.store import finished_ids, load_trace
+from lanebench.compare.suite import load_suite
 from suite_text import suite_toml
 
 SUITE = suite_toml("resume", """
@@ -52,7 +52,7 @@ def test_sigkill_then_resume_equals_uninterrupted(reference, tmp_path):
     total = len(load_suite(str(suite_file)).runs())
     kill_after = int(np.random.default_rng(20261212).integers(1, total - 1))  # the random point, reproducible
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "compare", "run", str(suite_file), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "lanebench", "run", str(suite_file), "--out", str(out),
                              "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)  # its own process group: SIGKILL hits the pool workers too
     deadline = time.monotonic() + 120
@@ -114,7 +114,7 @@ def test_fresh_reruns_everything(reference, tmp_path):
 
 def test_ctrl_c_stops_cleanly_and_keeps_finished_runs(reference, tmp_path):
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen([sys.executable, "-m", "compare", "run", str(reference / "resume.toml"), "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "lanebench", "run", str(reference / "resume.toml"), "--out",
                              str(out), "--jobs", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     deadline = time.monotonic() + 120

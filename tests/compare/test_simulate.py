@@ -4,9 +4,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from compare import simulate
-from controllers import Controller
-from plants import Circle, Limits, Scenario
+from lanebench.compare import simulate
+from lanebench.controllers import Controller
+from lanebench.plants import Circle, Limits, Scenario
 
 
 class Constant(Controller):

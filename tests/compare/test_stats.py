@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from compare import stats
-from compare.tables import render
+from lanebench.compare import stats
+from lanebench.compare.tables import render
 
 
 def test_bootstrap_matches_scipy_percentile_bootstrap():

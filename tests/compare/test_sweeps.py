@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from compare.suite import SuiteError, load_suite, run_seed
+from lanebench.compare.suite import SuiteError, load_suite, run_seed
 from suite_text import suite_toml
 
 DEFAULTS = "lane_half_width = 0.2\nnoise_std = [0.01, 0.02, 0.03]\ndisturbance = [0.1, 0.2]\n"
@@ -63,7 +63,7 @@ def test_draws_do_not_depend_on_count_order_or_other_rows(tmp_path):
 
 
 def test_random_draws_lie_in_their_ranges_and_set_the_scenario(tmp_path):
-    from compare.suite import build_scenario
+    from lanebench.compare.suite import build_scenario
     runs = [r for r in write(tmp_path, RANDOM.replace("DRAWS", "40")).runs() if r.controller_id == "lqr"]
     draws = np.array([[v for _, v in r.draw] for r in runs])
     assert [k for k, _ in runs[0].draw] == ["offset", "heading", "noise_scale", "disturbance_scale"]

@@ -11,14 +11,14 @@ from hypothesis import example, HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
-import controllers
-from compare.metrics import metrics
-from compare.simulate import simulate
-from compare.suite import build_scenario, load_suite
-from controllers.base import Problem
-from controllers.cbf_qp import OSQPCore, QPDataError, QpsolversCore
-from controllers.registry import _REGISTERED
-from plants import Circle, ConfigError, Ellipse, FigureEight, Limits, Scenario, Sine
+from lanebench import controllers
+from lanebench.compare.metrics import metrics
+from lanebench.compare.simulate import simulate
+from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.controllers.base import Problem
+from lanebench.controllers.cbf_qp import OSQPCore, QPDataError, QpsolversCore
+from lanebench.controllers.registry import _REGISTERED
+from lanebench.plants import Circle, ConfigError, Ellipse, FigureEight, Limits, Scenario, Sine
 
 PAPER = build_scenario(load_suite("paper").scenarios[0][1])
 

@@ -2,8 +2,8 @@
 
 import pytest
 
-import controllers
-from controllers.testing import ConformanceError, check_controller
+from lanebench import controllers
+from lanebench.controllers.testing import ConformanceError, check_controller
 
 NAMES = sorted(controllers.available())
 

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-import controllers
-from compare.metrics import actuator_penalty
-from compare.simulate import simulate
-from compare.suite import build_scenario, load_suite
-from controllers.base import Problem
-from controllers.et_adp import (BASIS_EXPONENTS, GRAD_EXPONENTS, EtADP, actuator_cost, basis_values,
+from lanebench import controllers
+from lanebench.compare.metrics import actuator_penalty
+from lanebench.compare.simulate import simulate
+from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.controllers.base import Problem
+from lanebench.controllers.et_adp import (BASIS_EXPONENTS, GRAD_EXPONENTS, EtADP, actuator_cost, basis_values,
                                 bounded_barrier, grad_monomials, gradient_matrix)
-from plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,7 @@ def _ready(scenario, seed=0, **params) -> EtADP:
 
 def _states(n, rng, t_max=20.0):
     """Random (t, x) near the reference, inside and outside the lane."""
-    from plants import Ellipse
+    from lanebench.plants import Ellipse
     ref = Ellipse()
     out = []
     for _ in range(n):
@@ -259,7 +259,7 @@ def test_determinism_and_seeded_weights(scenario):
 def test_paper_rows_through_the_cli(tmp_path, record_property):
     """Both paper rows run through `lanebench run`; counts and lane metrics are recorded, not asserted."""
     out = tmp_path / "tmp"
-    proc = subprocess.run([sys.executable, "-m", "compare", "run", "paper", "--only", "et_adp", "et_adp_cbf",
+    proc = subprocess.run([sys.executable, "-m", "lanebench", "run", "paper", "--only", "et_adp", "et_adp_cbf",
                            "--out", str(out), "--jobs", "1"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     rows = {r["controller"]: r for r in csv.DictReader(open(out / "summary.csv"))}

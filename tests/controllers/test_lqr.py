@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_are
 
-import controllers
-from controllers.lqr import error_model, riccati
-from plants import ConfigError
+from lanebench import controllers
+from lanebench.controllers.lqr import error_model, riccati
+from lanebench.plants import ConfigError
 
 
 @pytest.mark.parametrize("v_d, w_d", [(0.8, 1.04), (1.04, 0.615), (0.5, -0.3)])
@@ -49,8 +49,8 @@ def test_bad_weights_are_rejected_by_name(params, field):
 
 
 def test_scheduled_gain_interpolates_between_knots_and_frozen_is_constant():
-    from plants import Ellipse, Limits, Scenario
-    from controllers import Problem
+    from lanebench.plants import Ellipse, Limits, Scenario
+    from lanebench.controllers import Problem
     problem = Problem.from_scenario(Scenario(reference=Ellipse(), lane_half_width=0.2, x0=(1.1, 0.2, 0.0),
                                              limits=Limits.symmetric(6.04, 6.04)))
     lqr = controllers.make("lqr", knots=64)

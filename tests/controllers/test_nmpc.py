@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from compare.simulate import simulate
-from controllers import make
-from controllers.base import Problem
-from controllers.lqr import error_model
-from controllers.nmpc import NMPC, discrete_model, shift_maps, transcribe
-from plants import Circle, Ellipse, Limits, Scenario, Unicycle
-from plants.errors import ConfigError
+from lanebench.compare.simulate import simulate
+from lanebench.controllers import make
+from lanebench.controllers.base import Problem
+from lanebench.controllers.lqr import error_model
+from lanebench.controllers.nmpc import NMPC, discrete_model, shift_maps, transcribe
+from lanebench.plants import Circle, Ellipse, Limits, Scenario, Unicycle
+from lanebench.plants.errors import ConfigError
 
 PAPER = Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.04, 6.04))
 

@@ -4,9 +4,9 @@ from dataclasses import dataclass
 
 import pytest
 
-import controllers
-from controllers import Controller, PluginError, register
-from controllers.registry import _REGISTERED
+from lanebench import controllers
+from lanebench.controllers import Controller, PluginError, register
+from lanebench.controllers.registry import _REGISTERED
 
 
 def test_unknown_name_suggests_the_closest():
@@ -34,7 +34,7 @@ def test_register_decorator_makes_a_class_available_without_core_edits():
 
 
 def test_builtins_are_lazy():
-    code = "import controllers, sys; controllers.available(); print('casadi' in sys.modules, 'osqp' in sys.modules)"
+    code = "import sys; from lanebench import controllers; controllers.available(); print('casadi' in sys.modules, 'osqp' in sys.modules)"
     import subprocess
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]

@@ -2,8 +2,8 @@ import math
 
 import pytest
 
-from controllers import Periodic, Problem, StateError, make_trigger
-from plants import Circle, ConfigError, Limits, Scenario
+from lanebench.controllers import Periodic, Problem, StateError, make_trigger
+from lanebench.plants import Circle, ConfigError, Limits, Scenario
 
 
 @pytest.fixture

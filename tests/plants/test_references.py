@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from plants import REFERENCES, Circle, ConfigError, Ellipse, FigureEight, Lane, Sine, make_reference
+from lanebench.plants import REFERENCES, Circle, ConfigError, Ellipse, FigureEight, Lane, Sine, make_reference
 
 ALL = [Ellipse(), Circle(radius=1.2, omega=-0.6), FigureEight(), Sine()]
 

@@ -1,6 +1,6 @@
 import pytest
 
-from plants import ConfigError, Ellipse, Limits, Scenario
+from lanebench.plants import ConfigError, Ellipse, Limits, Scenario
 
 BOX = Limits.symmetric(6.04, 6.04)
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from plants import ConfigError, Limits, Unicycle
+from lanebench.plants import ConfigError, Limits, Unicycle
 
 
 def test_step_matches_solve_ivp_at_tight_tolerance():

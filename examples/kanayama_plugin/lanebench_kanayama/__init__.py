@@ -7,8 +7,8 @@ With the error in the robot frame e = R(theta)' (p_d - p), e_th = theta_d - thet
 import math
 from dataclasses import dataclass
 
-from controllers import Controller
-from plants import ConfigError
+from lanebench.controllers import Controller
+from lanebench.plants import ConfigError
 
 
 class Kanayama(Controller):

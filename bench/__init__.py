@@ -1,1 +1,0 @@
-"""Shipped suites (``bench/suites/*.toml``) and speed benchmarks (``bench/bench_*.py``)."""

@@ -1,0 +1,1 @@
+"""The shipped suites (``*.toml``), installed as package data of ``lanebench.suites``."""
