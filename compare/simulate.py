@@ -2,7 +2,8 @@
 
 Rules (the same for every controller): the controller is sampled at k = 0 and at every
 step where ``due()`` is true; the held input is clipped to the actuator box, the
-scenario's input disturbance is added, and the plant takes one RK4 step of dt.
+scenario's model mismatch (actuator gains, input delay) and input disturbance act on it
+(Scenario docstring), and the plant takes one RK4 step of dt.
 ``update()`` (inside ``sample``) and ``due()`` are timed separately with perf_counter.
 A controller that raises ends the run with status ``error``, one that returns a
 non-finite input with ``diverged``; both keep the trace up to that step and the
@@ -57,7 +58,11 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
     dt, N = scenario.dt, scenario.steps
     lim = scenario.limits
     v_lo, v_hi, w_lo, w_hi = lim.v_min, lim.v_max, lim.w_min, lim.w_max
-    dv, dw = scenario.disturbance
+    disturbance = scenario.disturbance_steps().tolist() if len(scenario.disturbance_knots) > 1 else None
+    dv, dw = scenario.disturbance_knots[0].tolist()
+    gv, gw = scenario.actuator_gain
+    delay = scenario.input_delay
+    boxed = []  # the boxed input of every step, for the plant's input delay
     noisy = any(s > 0 for s in scenario.noise_std)
     noise = (np.random.default_rng([seed, NOISE_STREAM]).standard_normal((N + 1, 3))
              * np.array(scenario.noise_std)).tolist() if noisy else None
@@ -101,7 +106,14 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 upd_u.append(held)
                 vc = v_lo if v < v_lo else v_hi if v > v_hi else v
                 wc = w_lo if w < w_lo else w_hi if w > w_hi else w
-            x, y, th = step(x, y, th, vc + dv, wc + dw, dt)
+            if disturbance is not None:
+                dv, dw = disturbance[k]
+            if delay:
+                boxed.append((vc, wc))
+                pv, pw = boxed[k - delay] if k >= delay else (0.0, 0.0)
+            else:
+                pv, pw = vc, wc
+            x, y, th = step(x, y, th, gv * pv + dv, gw * pw + dw, dt)
             states.append((x, y, th))
             advance(t, meas, (vc, wc), dt)
         else:

@@ -22,7 +22,7 @@ from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameErro
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
 SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
 SCENARIO_KEYS = ("id", "reference", "lane_half_width", "x0", "horizon", "dt", "limits", "noise_std",
-                 "disturbance", "allow_outside_start", "sweep")
+                 "disturbance", "actuator_gain", "input_delay", "allow_outside_start", "sweep")
 # Sweep axes, in the fixed order in which grids are expanded and random draws are made.
 #   offset [r_hw]   initial lateral offset along the reference normal at t = 0, a fraction of r_hw in (-1, 1)
 #   heading [rad]   initial heading relative to theta_d(0)
@@ -30,8 +30,15 @@ SCENARIO_KEYS = ("id", "reference", "lane_half_width", "x0", "horizon", "dt", "l
 #   noise_scale     multiplies the row's noise_std
 #   disturbance_scale  multiplies the row's disturbance
 #   reference       a list of reference tables (kind and parameters)
-SWEEP_AXES = ("reference", "lane_half_width", "offset", "heading", "noise_scale", "disturbance_scale")
-SWEEP_KEYS = ("mode", "draws") + SWEEP_AXES
+#   disturbance_v [m/s], disturbance_w [rad/s]  the input disturbance's components; in random mode
+#                   `knots` = K independent values each, a piecewise-constant profile (Scenario)
+#   k_v, k_w        actuator gains of the plant (model mismatch)
+#   input_delay     the plant's input delay [whole steps]
+# New axes go at the end: random draws of the earlier axes stay as they were.
+SWEEP_AXES = ("reference", "lane_half_width", "offset", "heading", "noise_scale", "disturbance_scale",
+              "disturbance_v", "disturbance_w", "k_v", "k_w", "input_delay")
+SWEEP_KEYS = ("mode", "draws", "knots") + SWEEP_AXES
+PROFILE_AXES = ("disturbance_v", "disturbance_w")
 SWEEP_STREAM = 104729  # SeedSequence word of the sweep-draw stream
 RUN_SEED_STREAM = 1299709  # SeedSequence word of the per-run seeds
 LIMIT_KEYS = ("v_min", "v_max", "w_min", "w_max")
@@ -84,6 +91,7 @@ class Suite:
     controllers: tuple[tuple[str, dict], ...]  # (id, resolved controller spec)
     cases: tuple[tuple[Case, ...], ...]  # per scenario: its samples (the row once per seed, or sweep draws x seeds)
     seed: int = 0
+    sweeps: tuple = ()  # per scenario: its sweep table as written (None without one)
 
     def runs(self) -> list[RunSpec]:
         """Every run, scenario-major, then controller, then case: a deterministic order.
@@ -164,8 +172,9 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
     rows = _unique_rows(data, "controllers", _controller)
+    sweeps = tuple({**defaults, **row}.get("sweep") for row in data["scenarios"])
     return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
-                 tuple(cases for _, (_, cases) in resolved), suite_seed)
+                 tuple(cases for _, (_, cases) in resolved), suite_seed, sweeps)
 
 
 def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ...]) -> tuple[dict, tuple]:
@@ -185,7 +194,7 @@ def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ..
     cases = []
     for j, draw in enumerate(draws):
         try:
-            case_spec = _scenario({**_apply_draw(base, dict(draw)), "id": row["id"]}, "")
+            case_spec = draw_spec(base, dict(draw))
         except ConfigError as exc:
             raise ConfigError(f"{where}sweep draw {j} {dict(draw)}: {exc.field}", exc.value, exc.reason) from None
         for s in seeds:
@@ -220,6 +229,9 @@ def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> 
     axes = [a for a in SWEEP_AXES if a in sweep]
     if not axes:
         _fail(where, "", sweep, f"names no axis; axes: {', '.join(SWEEP_AXES)}")
+    knots = sweep.get("knots", 1)
+    if isinstance(knots, bool) or not isinstance(knots, int) or knots < 1 or (mode == "grid" and knots != 1):
+        _fail(where, "knots", knots, "must be a positive integer (random mode; a grid's values are constants)")
     for axis in axes:
         values = sweep[axis]
         if not isinstance(values, list) or not values:
@@ -233,6 +245,8 @@ def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> 
             _fail(where, axis, values, "in random mode must be a range [lo, hi] with lo <= hi")
         if axis == "offset" and any(abs(v) >= 1 for v in values):
             _fail(where, axis, values, "is a fraction of the lane half-width: each value must lie in (-1, 1)")
+        if axis == "input_delay" and not all(isinstance(v, int) and v >= 0 for v in values):
+            _fail(where, axis, values, "must be whole numbers of steps >= 0")
     if mode == "grid":
         if "draws" in sweep:
             _fail(where, "draws", sweep["draws"], "only applies to mode = 'random'")
@@ -251,10 +265,32 @@ def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> 
             values = sweep[axis]
             if axis == "reference":
                 draw.append((axis, values[int(rng.integers(len(values)))]))
+            elif axis == "input_delay":
+                draw.append((axis, int(rng.integers(values[0], values[1] + 1))))
+            elif axis in PROFILE_AXES and knots > 1:
+                draw.append((axis, tuple(float(v) for v in rng.uniform(values[0], values[1], knots))))
             else:
                 draw.append((axis, float(rng.uniform(values[0], values[1]))))
         out.append(tuple(draw))
     return out
+
+
+def draw_spec(base: dict, draw: dict) -> dict:
+    """The resolved scenario spec of one draw of a scenario row ``base`` (raw or resolved, with its id)."""
+    return _scenario({**_apply_draw(base, draw), "id": base["id"]}, "")
+
+
+def _profile(base, dv, dw) -> list:
+    """The disturbance knots with their v or w components replaced by a draw's (scalars or K values)."""
+    knots = np.array(base, dtype=float).reshape(-1, 2)
+    k = max(np.size(v) for v in (dv, dw) if v is not None)
+    if len(knots) not in (1, k):
+        raise ConfigError("disturbance", base, f"has {len(knots)} knots but the sweep draws {k}")
+    knots = np.repeat(knots, k // len(knots), axis=0)
+    for col, value in ((0, dv), (1, dw)):
+        if value is not None:
+            knots[:, col] = value
+    return knots.tolist()
 
 
 def _apply_draw(base: dict, draw: dict) -> dict:
@@ -266,8 +302,17 @@ def _apply_draw(base: dict, draw: dict) -> dict:
         spec["lane_half_width"] = draw["lane_half_width"]
     if "noise_scale" in draw:
         spec["noise_std"] = [draw["noise_scale"] * s for s in base.get("noise_std", (0.0, 0.0, 0.0))]
+    if "disturbance_v" in draw or "disturbance_w" in draw:
+        spec["disturbance"] = _profile(base.get("disturbance", (0.0, 0.0)), draw.get("disturbance_v"),
+                                       draw.get("disturbance_w"))
     if "disturbance_scale" in draw:
-        spec["disturbance"] = [draw["disturbance_scale"] * d for d in base.get("disturbance", (0.0, 0.0))]
+        spec["disturbance"] = (draw["disturbance_scale"] * np.asarray(spec.get("disturbance", (0.0, 0.0)),
+                                                                      dtype=float)).tolist()
+    if "k_v" in draw or "k_w" in draw:
+        gain = base.get("actuator_gain", (1.0, 1.0))
+        spec["actuator_gain"] = [draw.get("k_v", gain[0]), draw.get("k_w", gain[1])]
+    if "input_delay" in draw:
+        spec["input_delay"] = draw["input_delay"]
     if "offset" in draw or "heading" in draw:
         ref_spec = dict(spec["reference"])
         ref = make_reference(ref_spec.pop("kind"), **ref_spec)
@@ -340,13 +385,22 @@ def build_scenario(spec: dict) -> Scenario:
 
 
 def scenario_spec(s: Scenario) -> dict:
-    """The resolved, JSON-friendly spec of a scenario (``build_scenario`` inverts it)."""
+    """The resolved, JSON-friendly spec of a scenario (``build_scenario`` inverts it).
+
+    The model-mismatch keys appear only when they differ from the nominal plant, so the specs,
+    and hence the run ids, of scenarios without mismatch are what they were before those keys.
+    """
     lim = s.limits
-    return {"reference": s.reference.params(), "lane_half_width": s.lane_half_width, "x0": list(s.x0),
+    spec = {"reference": s.reference.params(), "lane_half_width": s.lane_half_width, "x0": list(s.x0),
             "horizon": s.horizon, "dt": s.dt,
             "limits": {"v_min": lim.v_min, "v_max": lim.v_max, "w_min": lim.w_min, "w_max": lim.w_max},
-            "noise_std": list(s.noise_std), "disturbance": list(s.disturbance),
-            "allow_outside_start": s.allow_outside_start}
+            "noise_std": list(s.noise_std), "disturbance": s.disturbance_knots.tolist() if len(s.disturbance_knots) > 1
+            else list(s.disturbance), "allow_outside_start": s.allow_outside_start}
+    if s.actuator_gain != (1.0, 1.0):
+        spec["actuator_gain"] = list(s.actuator_gain)
+    if s.input_delay:
+        spec["input_delay"] = s.input_delay
+    return spec
 
 
 def _controller(where: str, row: dict) -> dict:

@@ -25,6 +25,15 @@ def _finite_vector(name: str, value, n: int) -> tuple[float, ...]:
     return vec
 
 
+def _disturbance(value) -> tuple:
+    """A constant (dv, dw), or a profile of K pairs (one knot becomes the constant)."""
+    seq = (list, tuple, np.ndarray)
+    if isinstance(value, seq) and len(value) and all(isinstance(v, seq) for v in value):
+        knots = tuple(_finite_vector(f"disturbance[{j}]", v, 2) for j, v in enumerate(value))
+        return knots[0] if len(knots) == 1 else knots
+    return _finite_vector("disturbance", value, 2)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One closed-loop setting, validated on construction.
@@ -36,8 +45,15 @@ class Scenario:
     limits: the actuator box (eq. 13) applied to every input before it reaches the plant.
     noise_std: std of zero-mean Gaussian measurement noise on (x, y, theta) [m, m, rad],
         drawn afresh at every step; the controller sees the noisy state, the metrics the true one.
-    disturbance: constant additive input disturbance (dv [m/s], dw [rad/s]) acting after the box.
+    disturbance: additive input disturbance acting after the box: a constant (dv [m/s], dw [rad/s]),
+        or a piecewise-constant profile of K knots ((dv_1, dw_1), ..., (dv_K, dw_K)), knot j acting on
+        the steps k with floor(k K / N) = j (K equal parts of the horizon); one knot is stored as a constant.
+    actuator_gain: model mismatch on the plant only: (k_v, k_w) multiply the boxed input the plant receives.
+    input_delay: model mismatch on the plant only: the plant receives the boxed input of input_delay
+        steps earlier (zero input before the first command arrives).
     allow_outside_start: accept an x0 outside the geometric lane.
+
+    Plant input at step k: (k_v v_box[k - D], k_w w_box[k - D]) + d[k]; controllers keep the nominal model.
     """
 
     reference: Reference
@@ -47,7 +63,9 @@ class Scenario:
     horizon: float = 20.0
     dt: float = 1e-3
     noise_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    disturbance: tuple[float, float] = (0.0, 0.0)
+    disturbance: tuple = (0.0, 0.0)
+    actuator_gain: tuple[float, float] = (1.0, 1.0)
+    input_delay: int = 0
     allow_outside_start: bool = False
     model: Unicycle = field(default_factory=Unicycle, compare=False, repr=False)
 
@@ -55,9 +73,12 @@ class Scenario:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         set_("x0", _finite_vector("x0", self.x0, 3))
         set_("noise_std", _finite_vector("noise_std", self.noise_std, 3))
-        set_("disturbance", _finite_vector("disturbance", self.disturbance, 2))
+        set_("disturbance", _disturbance(self.disturbance))
+        set_("actuator_gain", _finite_vector("actuator_gain", self.actuator_gain, 2))
         if min(self.noise_std) < 0:
             raise ConfigError("noise_std", list(self.noise_std), "must be non-negative")
+        if min(self.actuator_gain) <= 0:
+            raise ConfigError("actuator_gain", list(self.actuator_gain), "must be positive (k_v, k_w)")
         for name in ("dt", "horizon"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
@@ -65,6 +86,12 @@ class Scenario:
         steps = self.horizon / self.dt
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ConfigError("horizon", self.horizon, f"must be a whole multiple of dt = {self.dt}")
+        delay = self.input_delay
+        if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay < self.steps:
+            raise ConfigError("input_delay", delay, f"must be a whole number of steps in [0, {self.steps - 1}]")
+        if len(self.disturbance_knots) > self.steps:
+            raise ConfigError("disturbance", [list(d) for d in self.disturbance],
+                              f"has more knots than the run has steps ({self.steps})")
         if not isinstance(self.allow_outside_start, bool):
             raise ConfigError("allow_outside_start", self.allow_outside_start, "must be true or false")
         set_("lane", Lane(self.reference, self.lane_half_width))
@@ -79,6 +106,16 @@ class Scenario:
     def steps(self) -> int:
         """Number of integration steps N = horizon / dt."""
         return int(round(self.horizon / self.dt))
+
+    @property
+    def disturbance_knots(self) -> np.ndarray:
+        """The disturbance profile as a (K, 2) array [m/s, rad/s] (K = 1 for a constant)."""
+        return np.array(self.disturbance, dtype=float).reshape(-1, 2)
+
+    def disturbance_steps(self) -> np.ndarray:
+        """The disturbance at every step, (N, 2): knot floor(k K / N) at step k."""
+        knots = self.disturbance_knots
+        return knots[np.arange(self.steps) * len(knots) // self.steps]
 
     def mismatch_bound(self) -> np.ndarray:
         """ubar = (vbar, wbar) of eq. 14: the box's smaller half-range less the peak feedforward."""
