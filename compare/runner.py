@@ -17,7 +17,7 @@ import traceback
 import warnings
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
@@ -37,6 +37,7 @@ def run_one(spec: RunSpec) -> tuple[dict, object]:
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
     scenario = build_scenario(spec.scenario)
+    record["mismatch"] = {"actuator_gain": list(scenario.actuator_gain), "input_delay": scenario.input_delay}
     params = {k: v for k, v in spec.controller.items() if k != "kind"}
     trace = None
     try:
@@ -148,25 +149,44 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
         if progress:
             progress(count, total)
 
-    workers = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
-    if dask is not None:
-        _run_dask(todo, out, dask, jobs, finished)
-    elif todo and workers == 1:
-        import lanebench
-        if not lanebench.BLAS_SINGLE_THREADED:
-            warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
-                          "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
-                          stacklevel=2)
-        for spec in todo:
-            execute(spec, out)
-            finished()
-    elif todo:
-        _run_pool(todo, out, workers, finished)
+    if todo:
+        with executor(jobs, dask, len(todo)) as run:
+            run(todo, out, finished)
     by_id = {r["run_id"]: r for r in read_runs(out)}
     records = [by_id[r.run_id] for r in runs if r.run_id in by_id]
     ours = {r["run_id"] for r in records}
     write_summary(out, records + [r for r in by_id.values() if r["run_id"] not in ours])
     return records
+
+
+Batch = Callable[[list[RunSpec], Path, Callable[[], None]], None]
+
+
+@contextlib.contextmanager
+def executor(jobs: int | None = None, dask: str | None = None, size: int | None = None) -> Iterator[Batch]:
+    """A way to run batches of runs, open until the block ends: ``run(todo, out, finished)`` runs and
+    stores every spec of ``todo`` and calls ``finished()`` after each. Serial, a process pool of
+    min(jobs or all cores, size) workers, or Dask (see ``run_suite``); the pool or cluster is started
+    once and serves every batch (falsification sends one batch per generation)."""
+    workers = max(1, min(jobs or os.cpu_count() or 1, size or os.cpu_count() or 1))
+    if dask is not None:
+        with _dask_client(dask, jobs) as client:
+            yield lambda todo, out, finished: _run_dask(client, todo, out, finished)
+    elif workers == 1:
+        import lanebench
+        if not lanebench.BLAS_SINGLE_THREADED:
+            warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
+                          "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
+                          stacklevel=3)
+
+        def serial(todo, out, finished):
+            for spec in todo:
+                execute(spec, out)
+                finished()
+        yield serial
+    else:
+        with _pool(workers) as pool:
+            yield lambda todo, out, finished: _run_pool(pool, todo, out, finished)
 
 
 def _pool_context():
@@ -181,20 +201,29 @@ def _pool_context():
     return multiprocessing.get_context("spawn")
 
 
-def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None]) -> None:
+@contextlib.contextmanager
+def _pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
     """The local process pool (one BLAS thread per worker, SIGINT left to the parent)."""
     ctx = _pool_context()
-    with _single_threaded_children():
+    with _single_threaded_children():  # for the whole pool: it starts workers as runs are submitted
         pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
         try:
-            pending = {pool.submit(execute, spec, out) for spec in todo}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    fut.result()
-                    finished()
+            yield pool
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_pool(pool: ProcessPoolExecutor, todo: list[RunSpec], out: Path, finished: Callable[[], None]) -> None:
+    pending = {pool.submit(execute, spec, out) for spec in todo}
+    try:
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                fut.result()
+                finished()
+    finally:
+        for fut in pending:
+            fut.cancel()
 
 
 @contextlib.contextmanager
@@ -214,13 +243,13 @@ def dask_available() -> bool:
     return importlib.util.find_spec("distributed") is not None
 
 
-def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, finished: Callable[[], None]) -> None:
+@contextlib.contextmanager
+def _dask_client(address: str, jobs: int | None):
     """Dask: ``address`` is ``"local"`` (a LocalCluster of ``jobs`` single-threaded worker processes)
-    or a scheduler address. Workers return (record, trace); this process stores each as it arrives
-    and drops it, so memory stays flat however many runs there are."""
+    or a scheduler address."""
     if not dask_available():
         raise DaskMissingError(DASK_INSTALL_HINT)
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:
         if address == "local":
@@ -235,12 +264,20 @@ def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, fi
                 client = stack.enter_context(Client(address, timeout=DASK_CONNECT_TIMEOUT))
             except (OSError, TimeoutError, ValueError) as exc:
                 raise LanebenchError(f"--dask: cannot reach a Dask scheduler at {address!r}: {exc}") from None
-        futures = [client.submit(run_one, spec, key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
-        try:
-            for fut in as_completed(futures):
-                record, trace = fut.result()
-                write_run(out, record, trace)
-                fut.release()
-                finished()
-        finally:
-            client.cancel(futures)
+        yield client
+
+
+def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], None]) -> None:
+    """Workers return (record, trace); this process stores each as it arrives and drops it, so
+    memory stays flat however many runs there are."""
+    from distributed import as_completed
+
+    futures = [client.submit(run_one, spec, key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
+    try:
+        for fut in as_completed(futures):
+            record, trace = fut.result()
+            write_run(out, record, trace)
+            fut.release()
+            finished()
+    finally:
+        client.cancel(futures)
