@@ -50,6 +50,20 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("dir", type=Path)
     report.add_argument("--baseline", metavar="ID", help="controller to compare against (default: the first)")
     report.add_argument("--dest", type=Path, help="the Markdown file (default: DIR/report.md)")
+    fal = sub.add_parser("falsify", help="search each controller's worst case (lowest min_margin) over the "
+                         "scenarios' sweep boxes; write counterexample suites, curves and a table")
+    fal.add_argument("suite", help="a shipped suite name or a .toml file whose scenarios declare a sweep")
+    fal.add_argument("--controllers", nargs="+", metavar="ID", help="only these controller ids")
+    fal.add_argument("--scenarios", nargs="+", metavar="ID", help="only these scenario ids")
+    fal.add_argument("--budget", type=int, default=200, help="runs per (scenario, controller) (default: 200)")
+    fal.add_argument("--method", choices=("cmaes", "random"), default="cmaes",
+                     help="CMA-ES with restarts (default) or uniform random search")
+    fal.add_argument("--seed", type=int, default=0, help="falsifier seed (default: 0)")
+    fal.add_argument("--until-violation", action="store_true", help="stop each search at its first violation")
+    fal.add_argument("--out", type=Path, help="results folder (default: ./lanebench-results/<suite name>/falsify)")
+    fal.add_argument("--jobs", type=int, help="worker processes, as for run")
+    fal.add_argument("--dask", metavar="ADDRESS", help="run on Dask, as for run")
+    fal.add_argument("--format", choices=("md", "csv", "latex"), default="md", help="format of the printed table")
     plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
                           "margin and Pareto plots (PNG and PDF)")
     plot.add_argument("dir", type=Path)
@@ -119,6 +133,34 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_falsify(args) -> int:
+    from lanebench.compare import falsify as fz
+    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available
+    from lanebench.compare.suite import load_suite
+
+    if args.jobs is not None and args.jobs < 1:
+        raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
+    if args.dask is not None and not dask_available():
+        raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
+    suite = load_suite(args.suite)
+    out = args.out or Path("lanebench-results") / suite.name / "falsify"
+    options = dict(controllers=args.controllers, scenarios=args.scenarios, budget=args.budget, method=args.method,
+                   seed=args.seed, until_violation=args.until_violation)
+    bar = _Progress()
+    try:
+        searches = fz.falsify(suite, out, jobs=args.jobs, dask=args.dask, progress=bar, **options)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",
+              file=sys.stderr)
+        return 130
+    bar.close()
+    fz.write_outputs(suite, searches, out, fz.command_line(args.suite, out, **options))
+    print(fz.render_table(fz.summary_table(searches), args.format), end="")
+    print(f"results: {out} (worst cases as suites in {out / 'worst-cases'})", file=sys.stderr)
+    return 0
+
+
 def cmd_list(args) -> int:
     from lanebench import controllers
     from lanebench.compare.suite import shipped_suites
@@ -176,7 +218,8 @@ def cmd_plot(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot, "report": cmd_report}[args.command](args)
+        return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot, "report": cmd_report,
+                "falsify": cmd_falsify}[args.command](args)
     except LanebenchError as exc:
         print(f"lanebench: error: {exc}", file=sys.stderr)
         return 2

@@ -66,8 +66,7 @@ def write_run(out: Path, record: dict, trace=None) -> None:
         np.savez_compressed(buf, t=trace.t, x=trace.x, x_ref=trace.x_ref, u=trace.u, u_cmd=trace.u_cmd,
                             updated=trace.updated)
         atomic_write(out / "traces" / f"{run_id}.npz", buf.getvalue())
-    text = json.dumps(_json_safe(record), indent=1, sort_keys=True, allow_nan=False)
-    atomic_write(out / "runs" / f"{run_id}.json", text.encode())
+    atomic_write(out / "runs" / f"{run_id}.json", json_bytes(record))
 
 
 def read_runs(out: Path) -> list[dict]:
@@ -79,6 +78,19 @@ def read_runs(out: Path) -> list[dict]:
         except (OSError, json.JSONDecodeError) as exc:
             warnings.warn(f"{path}: unreadable run record skipped ({exc})", stacklevel=2)
     return records
+
+
+def read_record(out: Path, run_id: str) -> dict | None:
+    """The record of one run, or None when it is missing or unreadable (an unfinished run)."""
+    try:
+        return json.loads((Path(out) / "runs" / f"{run_id}.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def json_bytes(value) -> bytes:
+    """Indented JSON with sorted keys; NaN and Inf as strings (see ``_json_safe``)."""
+    return json.dumps(_json_safe(value), indent=1, sort_keys=True, allow_nan=False).encode()
 
 
 def finished_ids(out: Path) -> set[str]:
