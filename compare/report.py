@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from lanebench.compare import plots, stats
+from lanebench.compare import falsify, plots, stats
 from lanebench.compare.store import atomic_write, read_runs
 from lanebench.compare.tables import load_summary, render
 
@@ -117,6 +117,8 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     for path in figures:
         if path.suffix == ".png":
             lines += [f"![{path.stem}]({rel(path)})", f"({path.stem}: [PDF]({rel(path.with_suffix('.pdf'))}))", ""]
+    for folder in (out, out / "falsify"):  # `lanebench falsify` writes into DIR/falsify by default
+        lines += falsify.report_lines(folder, dest.parent)
     lines += ["## Provenance", "", *_provenance(out), "", "## Reproduce", "", "```sh",
               reproduce_command(out, str(summary["suite"].iloc[0])), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
               "```", "",

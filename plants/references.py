@@ -13,6 +13,7 @@ return Python floats (cheap enough for every 1 kHz step); ``states`` and
 from __future__ import annotations
 
 import abc
+import functools
 import math
 from dataclasses import dataclass, fields
 from typing import ClassVar
@@ -28,6 +29,7 @@ _TABLE_POINTS = 4096  # samples per period of the heading-branch table
 _FOOT_ITERS = 6  # Newton steps of ``foot`` before it falls back to the global search
 _FOOT_TOL = 1e-10  # [m] ``foot`` has converged when a Newton step moves the foot point less than this
 _GRID_POINTS = 2048  # samples per period of the closest-point search grid (Newton refines within a cell)
+_CACHED = 64  # references whose dense-grid properties are kept (every run of a sweep rebuilds its scenario)
 
 
 @dataclass(frozen=True)
@@ -141,11 +143,13 @@ class Reference(abc.ABC):
         norm = np.hypot(dx, dy)
         return np.column_stack([x, y]), np.column_stack([dx / norm, dy / norm])
 
+    @functools.lru_cache(maxsize=_CACHED)
     def peak_feedforward(self) -> tuple[float, float]:
         """(max |v_d|, max |w_d|) over one period, from a dense grid [m/s, rad/s]."""
         u = self.feedforwards(np.linspace(0.0, self.period, 20 * _TABLE_POINTS))
         return float(np.abs(u[:, 0]).max()), float(np.abs(u[:, 1]).max())
 
+    @functools.lru_cache(maxsize=_CACHED)
     def min_radius(self) -> float:
         """Minimum radius of curvature of the path [m], from a dense grid (inf for a line)."""
         _, _, dx, dy, ddx, ddy = self._curve(np.linspace(0.0, self.period, 20 * _TABLE_POINTS), _ARRAY)
