@@ -93,6 +93,20 @@ class _Progress:
             self.bar.close()
 
 
+def _interruptible(out: Path, work):
+    """work(progress_bar) under a progress bar; on Ctrl-C say what was kept and return None (exit 130)."""
+    bar = _Progress()
+    try:
+        result = work(bar)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",
+              file=sys.stderr)
+        return None
+    bar.close()
+    return result
+
+
 def cmd_run(args) -> int:
     import pandas as pd
 
@@ -112,16 +126,10 @@ def cmd_run(args) -> int:
     out = args.out or Path("lanebench-results") / suite.name
     out.mkdir(parents=True, exist_ok=True)
     record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh)
-    bar = _Progress()
-    try:
-        records = run_suite(suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar,
-                            dask=args.dask)
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",
-              file=sys.stderr)
+    records = _interruptible(out, lambda bar: run_suite(suite, out, jobs=args.jobs, only=args.only,
+                                                        fresh=args.fresh, progress=bar, dask=args.dask))
+    if records is None:
         return 130
-    bar.close()
     summary = pd.DataFrame([summary_row(r) for r in records])
     print(render(comparison(summary)), end="")
     failed = [r for r in records if r["status"] != "ok"]
@@ -146,15 +154,10 @@ def cmd_falsify(args) -> int:
     out = args.out or Path("lanebench-results") / suite.name / "falsify"
     options = dict(controllers=args.controllers, scenarios=args.scenarios, budget=args.budget, method=args.method,
                    seed=args.seed, until_violation=args.until_violation)
-    bar = _Progress()
-    try:
-        searches = fz.falsify(suite, out, jobs=args.jobs, dask=args.dask, progress=bar, **options)
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",
-              file=sys.stderr)
+    searches = _interruptible(out, lambda bar: fz.falsify(suite, out, jobs=args.jobs, dask=args.dask, progress=bar,
+                                                          **options))
+    if searches is None:
         return 130
-    bar.close()
     fz.write_outputs(suite, searches, out, fz.command_line(args.suite, out, **options))
     print(fz.render_table(fz.summary_table(searches), args.format), end="")
     print(f"results: {out} (worst cases as suites in {out / 'worst-cases'})", file=sys.stderr)
