@@ -1,8 +1,10 @@
 """Falsification benchmark (issue 11): CMA-ES against uniform random search on rare violations.
 
 1. rare: lqr and lqr at 20 Hz on the figure-eight of robustness.toml (initial offset in
-   (-0.8, 0.8) r_hw, heading error in (-0.3, 0.3) rad, constant disturbance (0.1, 0.2) scaled by
-   disturbance_scale in (-S, S), no noise); S shrinks the disturbance until violations are rare.
+   (-O, O) r_hw, heading error in (-H, H) rad, constant disturbance (0.1, 0.2) scaled by
+   disturbance_scale in (-S, S), no noise). robustness.toml has O = 0.8, H = 0.3, S = 1; shrinking
+   S alone leaves about 4 % of the box violating (the corners |offset| > 0.6 with the heading
+   pointing out of the lane), so the defaults shrink the box as well, to O = 0.7, H = 0.25, S = 0.1.
    Per method and falsifier seed (--seeds of them): success within --budget runs and the runs to
    the first violation. Random search spends its whole budget, so its draws also estimate the
    fraction p of the box that violates (with a Wilson 95 % interval); CMA-ES stops at its first violation.
@@ -65,13 +67,13 @@ def write(folder: Path, name: str, text: str) -> str:
     return str(path)
 
 
-def rare_suite(folder: Path, horizon: float, scale: float) -> str:
+def rare_suite(folder: Path, horizon: float, scale: float, offset: float, heading: float) -> str:
     return write(folder, "rare", HEADER.format(name="rare", horizon=horizon) + f"""
 [[scenarios]]
 id = "figure_eight"
 reference = {{ kind = "figure_eight", a = 1.5, omega = 0.5 }}
 disturbance = [0.1, 0.2]
-sweep = {{ mode = "random", draws = 1, offset = [-0.8, 0.8], heading = [-0.3, 0.3], disturbance_scale = [{-scale}, {scale}] }}
+sweep = {{ mode = "random", draws = 1, offset = [{-offset}, {offset}], heading = [{-heading}, {heading}], disturbance_scale = [{-scale}, {scale}] }}
 """ + LQR_ROWS)
 
 
@@ -110,7 +112,9 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--budget", type=int, default=200)
     p.add_argument("--horizon", type=float, default=2.0)
-    p.add_argument("--scale", type=float, default=0.5, help="disturbance_scale range (-S, S) of the rare case")
+    p.add_argument("--scale", type=float, default=0.1, help="disturbance_scale range (-S, S) of the rare case")
+    p.add_argument("--offset", type=float, default=0.7, help="offset range (-O, O) of the rare case [r_hw]")
+    p.add_argument("--heading", type=float, default=0.25, help="heading range (-H, H) of the rare case [rad]")
     p.add_argument("--paper-budget", type=int, default=40)
     p.add_argument("--jobs", type=int, default=os.cpu_count())
     p.add_argument("--out", type=Path, default=Path("bench-results/falsify"))
@@ -122,8 +126,9 @@ def main() -> None:
               "cores": os.cpu_count(), "args": {k: str(v) for k, v in vars(args).items()}}
     lines = []
     if "rare" not in args.skip:
-        suite = load_suite(rare_suite(args.out, args.horizon, args.scale))
-        lines += [f"rare case: figure-eight, horizon {args.horizon} s, disturbance_scale in (-{args.scale}, {args.scale}), "
+        suite = load_suite(rare_suite(args.out, args.horizon, args.scale, args.offset, args.heading))
+        lines += [f"rare case: figure-eight, horizon {args.horizon} s, offset in (-{args.offset}, {args.offset}) r_hw, "
+                  f"heading in (-{args.heading}, {args.heading}) rad, disturbance_scale in (-{args.scale}, {args.scale}), "
                   f"budget {args.budget}, {args.seeds} falsifier seeds", "",
                   "| controller | method | success | median runs to 1st violation | runs to 1st violation per seed | "
                   "violating fraction of uniform draws |", "|---|---|---|---|---|---|"]
