@@ -14,7 +14,6 @@ import pytest
 from lanebench.compare import falsify as fz
 from lanebench.compare.cli import main
 from lanebench.compare.report import write_report
-from lanebench.compare.runner import run_suite
 from lanebench.compare.stats import TIMING_METRICS
 from lanebench.compare.store import read_record
 from lanebench.compare.suite import load_suite
