@@ -169,3 +169,28 @@ def test_bad_boxes_are_one_line_errors(tmp_path, capsys, sweep, argv, message):
     assert len(err.splitlines()) == 1 and message in err, err
     if not argv:
         assert str(path) in err
+
+
+def test_search_box_coordinates(tmp_path):
+    path = tmp_path / "box.toml"
+    path.write_text(suite_toml("box", """
+[[scenarios]]
+id = "e"
+reference = { kind = "ellipse" }
+disturbance = [0.1, 0.2]
+sweep = { mode = "random", draws = 1, knots = 3, disturbance_v = [-0.5, 0.5], input_delay = [2, 4], heading = [0.1, 0.1], reference = [{ kind = "ellipse", r1 = 1.2 }, { kind = "ellipse", r1 = 1.4 }] }
+"""))
+    box = fz.search_box(load_suite(str(path)), "e")
+    assert [(c.axis, c.knot, c.param) for c in box.coords] == [
+        ("disturbance_v", 0, None), ("disturbance_v", 1, None), ("disturbance_v", 2, None), ("input_delay", None, None),
+        ("reference", None, "r1")]
+    draw = box.draw([0.0, 0.25, 1.0, 0.5, 0.75])
+    assert draw["disturbance_v"] == (-0.5, -0.25, 0.5) and draw["heading"] == 0.1  # a single value stays fixed
+    assert draw["input_delay"] == 3  # [0, 1] split into three cells for 2, 3, 4
+    assert [box.draw([0, 0, 0, z, 0])["input_delay"] for z in (0.0, 0.33, 0.34, 0.67, 1.0)] == [2, 2, 3, 4, 4]
+    assert draw["reference"] == {"kind": "ellipse", "r1": 1.2 + 0.75 * (1.4 - 1.2), "r2": 1.0, "omega": 0.8}
+    spec = box.spec([0.0, 0.25, 1.0, 0.5, 0.75])
+    assert spec["disturbance"] == [[-0.5, 0.2], [-0.25, 0.2], [0.5, 0.2]] and spec["input_delay"] == 3
+    path.write_text(path.read_text().replace('{ kind = "ellipse", r1 = 1.4 }', '{ kind = "circle" }'))
+    with pytest.raises(ValueError, match="falsify searches the parameters of one reference kind"):
+        fz.search_box(load_suite(str(path)), "e")
