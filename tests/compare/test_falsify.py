@@ -95,7 +95,7 @@ def test_cmaes_finds_the_planted_window_random_search_almost_never(planted):
 def test_same_seed_same_search_and_counterexample_reproduces(planted, tmp_path):
     suite, root = planted
     a = fz.falsify(suite, tmp_path / "a", budget=40, seed=0, jobs=1)[0]
-    b = fz.falsify(suite, tmp_path / "b", budget=40, seed=0, jobs=2)[0]  # pool vs serial: the same search
+    b = fz.falsify(suite, tmp_path / "b", budget=40, seed=0, jobs=1)[0]  # (pool vs serial: the SIGKILL test)
     c = fz.falsify(suite, tmp_path / "c", budget=40, seed=1, jobs=1)[0]
     assert a.run_ids == b.run_ids and a.margins == b.margins
     assert a.run_ids != c.run_ids
