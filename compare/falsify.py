@@ -50,7 +50,7 @@ FAILED = 1e9  # objective of a run without a margin (status error), finite for C
 RESULTS = "falsify.json"
 TABLE_COLUMNS = ("scenario", "controller", "method", "evaluations", "best_margin", "violated",
                  "evals_to_violation", "errors", "worst_run")
-TABLE_LABELS = {"best_margin": "best margin [m]", "violated": "violated", "evals_to_violation": "evals to violation",
+TABLE_LABELS = {"best_margin": "best margin [m]", "violated": "violation", "evals_to_violation": "evals to violation",
                 "worst_run": "worst run"}
 
 
