@@ -8,6 +8,7 @@
    Per method and falsifier seed (--seeds of them): success within --budget runs and the runs to
    the first violation. Random search spends its whole budget, so its draws also estimate the
    fraction p of the box that violates (with a Wilson 95 % interval); CMA-ES stops at its first violation.
+The controller rows are those of the shipped robustness.toml and paper.toml.
 2. guarantee: lqr_cbf_qp with the look-ahead barrier on the paper ellipse, starts with h_l(0) >= 0
    (offset in (-0.5, 0.5) r_hw, heading in (-0.3, 0.3) rad, look-ahead 0.05 m), no disturbance or
    noise: the best (lowest) margin CMA-ES reaches.
@@ -43,28 +44,16 @@ dt = 0.001
 lane_half_width = 0.2
 limits = {{ v_max = 6.04, w_max = 6.04 }}
 """
-LQR_ROWS = """
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = { kind = "periodic", rate_hz = 20 }
-"""
-CBF_ROW = """
-[[controllers]]
-id = "lqr_cbf_qp"
-kind = "cbf_qp"
-nominal = "lqr"
-barrier = "lookahead"
-"""
-
-
 def write(folder: Path, name: str, text: str) -> str:
     path = folder / f"{name}.toml"
     path.write_text(text)
     return str(path)
+
+
+def controller_rows(name: str) -> str:
+    """The [[controllers]] tables of a shipped suite, as text."""
+    text = shipped_suites()[name].read_text()
+    return text[text.index("[[controllers]]"):]
 
 
 def rare_suite(folder: Path, horizon: float, scale: float, offset: float, heading: float) -> str:
@@ -74,7 +63,7 @@ id = "figure_eight"
 reference = {{ kind = "figure_eight", a = 1.5, omega = 0.5 }}
 disturbance = [0.1, 0.2]
 sweep = {{ mode = "random", draws = 1, offset = [{-offset}, {offset}], heading = [{-heading}, {heading}], disturbance_scale = [{-scale}, {scale}] }}
-""" + LQR_ROWS)
+""" + controller_rows("robustness"))
 
 
 def guarantee_suite(folder: Path, horizon: float) -> str:
@@ -83,13 +72,11 @@ def guarantee_suite(folder: Path, horizon: float) -> str:
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
 sweep = { mode = "random", draws = 1, offset = [-0.5, 0.5], heading = [-0.3, 0.3] }
-""" + CBF_ROW)
+""" + controller_rows("robustness"))
 
 
 def paper_suite(folder: Path, horizon: float) -> str:
     """paper.toml's controller rows on the ellipse scenario of robustness.toml."""
-    rows = shipped_suites()["paper"].read_text()
-    rows = rows[rows.index("[[controllers]]"):]
     return write(folder, "paper_box", HEADER.format(name="paper_box", horizon=horizon) + """
 noise_std = [0.01, 0.01, 0.01]
 disturbance = [0.1, 0.2]
@@ -97,7 +84,7 @@ disturbance = [0.1, 0.2]
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
 sweep = { mode = "random", draws = 1, offset = [-0.8, 0.8], heading = [-0.3, 0.3], noise_scale = [0.0, 1.0], disturbance_scale = [-1.0, 1.0] }
-""" + rows)
+""" + controller_rows("paper"))
 
 
 def median_or_censored(values: list, budget: int) -> str:
@@ -132,7 +119,7 @@ def main() -> None:
                   f"budget {args.budget}, {args.seeds} falsifier seeds", "",
                   "| controller | method | success | median runs to 1st violation | runs to 1st violation per seed | "
                   "violating fraction of uniform draws |", "|---|---|---|---|---|---|"]
-        for cid, _ in suite.controllers:
+        for cid in ("lqr", "lqr_20hz"):
             for method in ("cmaes", "random"):
                 firsts, hits, draws = [], 0, 0
                 for seed in range(args.seeds):
@@ -153,7 +140,8 @@ def main() -> None:
         suite = load_suite(guarantee_suite(args.out, args.horizon))
         best = []
         for seed in range(min(args.seeds, 3)):
-            (s,) = falsify(suite, args.out / "guarantee", budget=args.budget // 2, seed=seed, jobs=args.jobs)
+            (s,) = falsify(suite, args.out / "guarantee", controllers=["lqr_cbf_qp"], budget=args.budget // 2,
+                           seed=seed, jobs=args.jobs)
             best.append((s.best_margin, s.evaluations, s.draws[s.best]))
         lines += [f"guarantee: lqr_cbf_qp (lookahead) on the ellipse, offset (-0.5, 0.5) r_hw, heading (-0.3, 0.3), "
                   f"no disturbance, horizon {args.horizon} s: best margins "
