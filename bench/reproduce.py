@@ -31,6 +31,7 @@ from lanebench.compare.cli import main as lanebench
 from lanebench.compare.runner import run_suite
 from lanebench.compare.store import read_runs
 from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.plants.cost import schedule
 
 SEEDS = 10
 PAPER_ROWS = ("et_adp", "et_adp_cbf", "adp_periodic")
@@ -201,8 +202,7 @@ def initial_barrier() -> tuple[float, float]:
     ctrl = controllers.make("et_adp")
     ctrl.reset(Problem.from_scenario(scenario), seed=0)
     h = ctrl._observe(0.0, tuple(scenario.x0))[12]
-    s = 0.5 + 0.5 * math.cos(math.pi * h / scenario.lane_half_width)
-    return h, ctrl.config.k_p * s / h
+    return h, ctrl.config.k_p * schedule(h, scenario.lane_half_width)[0] / h
 
 
 def where(p: pd.DataFrame, cid: str, value: float) -> str:

@@ -10,12 +10,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import xlogy
 
 from lanebench.compare.simulate import Trace
 from lanebench.plants import Scenario
+from lanebench.plants.cost import actuator_penalty, barrier_penalty
 
-K_P = 3.5  # barrier gain k_p of B(z) = k_p s(z) / h (Table I / Sec. V)
 METRIC_Q = np.eye(3)  # Q = I3 of Table I
 METRIC_R = np.eye(2)  # R = I2 of Table I
 
@@ -25,26 +24,6 @@ def tracking_error(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     e = x - x_ref
     e[:, 2] = np.remainder(e[:, 2] + np.pi, 2 * np.pi) - np.pi
     return e
-
-
-def actuator_penalty(u_mm: np.ndarray, ubar, r=(1.0, 1.0)) -> np.ndarray:
-    """R_u(u_mm) of eq. 17 in closed form, per row of u_mm (n, 2); inf where |u_i| > ubar_i.
-
-    2 r ubar int_0^u atanh(s / ubar) ds = r ubar^2 [(1 + z) ln(1 + z) + (1 - z) ln(1 - z)], z = u / ubar,
-    which is finite (2 ln 2 r ubar^2) at |u| = ubar itself.
-    """
-    ubar = np.asarray(ubar, dtype=float)
-    z = u_mm / ubar
-    inside = np.abs(z) <= 1
-    zc = np.where(inside, z, 0.0)
-    terms = np.asarray(r) * ubar ** 2 * (xlogy(1 + zc, 1 + zc) + xlogy(1 - zc, 1 - zc))
-    return np.where(inside, terms, np.inf).sum(axis=1)
-
-
-def barrier_penalty(h: np.ndarray, r_hw: float, k_p: float = K_P) -> np.ndarray:
-    """B = k_p s / h with s = (1 + cos(pi h / r_hw)) / 2 (Sec. IV-C); inf where h <= 0."""
-    hp = np.where(h > 0, h, 1.0)
-    return np.where(h > 0, k_p * 0.5 * (1 + np.cos(np.pi * hp / r_hw)) / hp, np.inf)
 
 
 def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:

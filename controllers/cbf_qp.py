@@ -47,6 +47,7 @@ import scipy.sparse as sp
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.registry import make, register
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
+from lanebench.plants.frames import to_frame
 
 # OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
 # QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.
@@ -320,7 +321,7 @@ class CBFQP(Controller):
         c, s = math.cos(x[2]), math.sin(x[2])
         px, py = x[0] + l * c, x[1] + l * s
         cx, cy, tx, ty = self._project(px, py)
-        d = -ty * (px - cx) + tx * (py - cy)
+        d = to_frame(px - cx, py - cy, tx, ty)[1]
         sg = 1.0 if d >= 0.0 else -1.0
         # dh/dt = -sgn(d) n' p_l',  n = (-ty, tx),  p_l' = v (c, s) + l w (-s, c)
         return self._r_hw - l - abs(d), -sg * (tx * s - ty * c), -sg * l * (tx * c + ty * s), 0.0
@@ -331,10 +332,10 @@ class CBFQP(Controller):
         w_d = ref.feedforward(t)[1]
         cd, sd = math.cos(thd), math.sin(thd)
         ex, ey = x[0] - xd, x[1] - yd
-        e_lat = -sd * ex + cd * ey
+        e_lon, e_lat = to_frame(ex, ey, cd, sd)
         sg = 1.0 if e_lat >= 0.0 else -1.0
         # h' = -sgn(e_lat) (v sin(th - th_d) - w_d e_lon): no w term
-        return self._r_hw - abs(e_lat), -sg * math.sin(x[2] - thd), 0.0, sg * w_d * (cd * ex + sd * ey)
+        return self._r_hw - abs(e_lat), -sg * math.sin(x[2] - thd), 0.0, sg * w_d * e_lon
 
     def _project(self, px: float, py: float) -> tuple[float, float, float, float]:
         """Closest path point to (px, py) as (c_x, c_y, t_x, t_y), warm-started from the last step;

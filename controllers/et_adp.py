@@ -38,10 +38,10 @@ import numpy as np
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.lqr import IDENTITY3, check_weights
 from lanebench.controllers.registry import register
+from lanebench.plants import cost
+from lanebench.plants.cost import actuator_cost, bounded_barrier, schedule
 from lanebench.plants.errors import ConfigError
-
-_TAU = 2.0 * math.pi
-
+from lanebench.plants.frames import to_frame, wrap
 
 def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
     """Exponents (p, q, r) of a^p b^q c^r with p + q + r = degree, in descending lexicographic order."""
@@ -86,33 +86,6 @@ def gradient_matrix() -> np.ndarray:
     return D
 
 
-def actuator_cost(u: float, ubar: float, r: float) -> float:
-    """One term of R_u (eq. 17) in closed form: r ubar^2 [(1 + z) ln(1 + z) + (1 - z) ln(1 - z)], z = u / ubar.
-
-    Equal to 2 r ubar [u atanh(z) + (ubar / 2) ln(1 - z^2)] and finite (2 ln 2 r ubar^2) at |z| = 1,
-    which a saturated tanh reaches in floating point.
-    """
-    z = u / ubar
-    if not -1.0 <= z <= 1.0:
-        return math.inf
-    hi = (1.0 + z) * math.log1p(z) if z > -1.0 else 0.0
-    lo = (1.0 - z) * math.log1p(-z) if z < 1.0 else 0.0
-    return r * ubar * ubar * (hi + lo)
-
-
-def schedule(h: float, r_hw: float) -> tuple[float, float]:
-    """s(h) = (1 + cos(pi h / r_hw)) / 2 of Sec. IV-C and ds/dh [1/m]."""
-    k = math.pi / r_hw
-    return 0.5 + 0.5 * math.cos(k * h), -0.5 * k * math.sin(k * h)
-
-
-def bounded_barrier(h: float, r_hw: float, k_p: float, c: float) -> tuple[float, float, float]:
-    """(s(h), B_bound = k_p s(h) / (h + c) (eq. 28), dB_bound/dh [1/m])."""
-    s, ds = schedule(h, r_hw)
-    den = h + c
-    return s, k_p * s / den, k_p * (ds * den - s) / (den * den)
-
-
 @register("et_adp")
 class EtADP(Controller):
     """Single-critic event-triggered ADP tracker with the lane-keeping reciprocal barrier."""
@@ -152,8 +125,8 @@ class EtADP(Controller):
         Q: tuple[tuple[float, ...], ...] = IDENTITY3
         R: tuple[float, float] = (1.0, 1.0)
         ubar: Optional[tuple[float, float]] = None
-        k_p: float = 3.5
-        c: float = 1.0
+        k_p: float = cost.K_P
+        c: float = cost.C
         cbf: bool = True
         basis: Literal["frame_poly", "world_poly"] = "frame_poly"
         initial_weights: Optional[tuple[float, ...]] = None
@@ -260,7 +233,7 @@ class EtADP(Controller):
         """(e_lat [m], unit normal) at the closest path point: the lane_mode = geometric offset."""
         self._s_closest, px, py, tx, ty, _ = self._reference.foot(x[0], x[1], self._s_closest)
         nx, ny = -ty, tx                  # normal at the closest point (envelope theorem)
-        return nx * (x[0] - px) + ny * (x[1] - py), (nx, ny)
+        return to_frame(x[0] - px, x[1] - py, tx, ty)[1], (nx, ny)
 
     def _observe(self, t: float, x):
         """Everything at (t, x) that the trigger, the event and the integrand share; cached per step."""
@@ -268,10 +241,10 @@ class EtADP(Controller):
             return self._obs
         xd, yd, thd, cd, sd, vd, wd = self._ref(t)
         dx, dy = x[0] - xd, x[1] - yd
-        eth = math.remainder(x[2] - thd, _TAU)
+        eth = wrap(x[2] - thd)
         cth, sth = math.cos(x[2]), math.sin(x[2])
         if self._frame:
-            a, b = cd * dx + sd * dy, -sd * dx + cd * dy
+            a, b = to_frame(dx, dy, cd, sd)
             gva, gvb = cth * cd + sth * sd, sth * cd - cth * sd   # G'(z) maps (d/da, d/db) to v
         else:
             a, b = dx, dy
@@ -279,7 +252,7 @@ class EtADP(Controller):
         m = grad_monomials(a, b, eth)
         if self._cbf:
             if self._paper_lane:
-                e_lat, (nx, ny) = -sd * dx + cd * dy, (-sd, cd)  # n(theta_d)'(p - p_d)
+                e_lat, (nx, ny) = to_frame(dx, dy, cd, sd)[1], (-sd, cd)  # n(theta_d)'(p - p_d)
             else:
                 e_lat, (nx, ny) = self._geometric_lateral(x)
             h = self.r_hw - abs(e_lat)

@@ -10,7 +10,6 @@ at the period's mean (v_d, w_d) ("frozen"): never a Riccati solve in the loop.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -20,6 +19,7 @@ import numpy as np
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.registry import register
 from lanebench.plants.errors import ConfigError
+from lanebench.plants.frames import frame_error
 
 IDENTITY3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 IDENTITY2 = ((1.0, 0.0), (0.0, 1.0))
@@ -30,14 +30,6 @@ def error_model(v_d: float, w_d: float) -> tuple[np.ndarray, np.ndarray]:
     A = np.array([[0.0, w_d, 0.0], [-w_d, 0.0, v_d], [0.0, 0.0, 0.0]])
     B = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
     return A, B
-
-
-def reference_frame_error(x, ref) -> tuple[float, float, float]:
-    """e = (along-track [m], cross-track [m], heading [rad] wrapped to (-pi, pi]) of state x
-    against the reference state ref = (x_d, y_d, theta_d)."""
-    c, s = math.cos(ref[2]), math.sin(ref[2])
-    dx, dy = x[0] - ref[0], x[1] - ref[1]
-    return c * dx + s * dy, -s * dx + c * dy, math.remainder(x[2] - ref[2], 2.0 * math.pi)
 
 
 def check_weights(Q: np.ndarray, R: np.ndarray, n: int = 3, m: int = 2) -> None:
@@ -127,6 +119,6 @@ class LQR(Controller):
     def update(self, t, x):
         ref = self.problem.reference
         v_d, w_d = ref.feedforward(t)
-        e1, e2, e3 = reference_frame_error(x, ref.state(t))
+        e1, e2, e3 = frame_error(x, ref.state(t))
         k = self.gain(t)
         return np.array([v_d - (k[0] * e1 + k[1] * e2 + k[2] * e3), w_d - (k[3] * e1 + k[4] * e2 + k[5] * e3)])

@@ -59,6 +59,7 @@ from lanebench.controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedul
 from lanebench.controllers.registry import register
 from lanebench.controllers.triggers import make_trigger
 from lanebench.plants.errors import ConfigError
+from lanebench.plants.frames import to_frame
 
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # P_N entries in the parameter vector
 
@@ -85,7 +86,7 @@ def tracking_error(x, ref):
     against ref = (x_d, y_d, th_d); casadi expressions (SX or MX)."""
     c, s = ca.cos(ref[2]), ca.sin(ref[2])
     dx, dy = x[0] - ref[0], x[1] - ref[1]
-    return ca.vertcat(c * dx + s * dy, -s * dx + c * dy, 2.0 * ca.sin(0.5 * (x[2] - ref[2])))
+    return ca.vertcat(*to_frame(dx, dy, c, s), 2.0 * ca.sin(0.5 * (x[2] - ref[2])))
 
 
 def terminal_weight(p6):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 from lanebench.plants.errors import ConfigError, UnknownNameError
+from lanebench.plants.frames import wrap
 
 
 class Trigger:
@@ -91,7 +92,7 @@ class StateError(Trigger):
         a, b, c = self._xk
         gap = math.sqrt((x[0] - a) ** 2 + (x[1] - b) ** 2 + (x[2] - c) ** 2)
         xd, yd, thd = self._reference.state(t)
-        eth = math.remainder(x[2] - thd, 2.0 * math.pi)
+        eth = wrap(x[2] - thd)
         err = math.sqrt((x[0] - xd) ** 2 + (x[1] - yd) ** 2 + eth * eth)
         return gap >= self.sigma * err + self.eps
 

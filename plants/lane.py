@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lanebench.plants.errors import ConfigError
+from lanebench.plants.frames import to_frame
 from lanebench.plants.references import Reference
 
 MODES = ("paper", "geometric")
@@ -46,8 +47,8 @@ class Lane:
         P = np.asarray(P, dtype=float)[:, :2]
         if mode == "paper":
             ref = self.reference.states(t)
-            return -np.sin(ref[:, 2]) * (P[:, 0] - ref[:, 0]) + np.cos(ref[:, 2]) * (P[:, 1] - ref[:, 1])
+            return to_frame(P[:, 0] - ref[:, 0], P[:, 1] - ref[:, 1], np.cos(ref[:, 2]), np.sin(ref[:, 2]))[1]
         if mode != "geometric":
             raise ConfigError("lane mode", mode, f"must be one of {MODES}")
         c, tan = self.reference.path_frames(self.reference.closest(P))
-        return -tan[:, 1] * (P[:, 0] - c[:, 0]) + tan[:, 0] * (P[:, 1] - c[:, 1])
+        return to_frame(P[:, 0] - c[:, 0], P[:, 1] - c[:, 1], tan[:, 0], tan[:, 1])[1]

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from lanebench.compare.metrics import actuator_penalty, barrier_penalty, metrics
+from lanebench.compare.metrics import metrics
+from lanebench.plants.cost import actuator_penalty, barrier_penalty
 from lanebench.compare.simulate import Trace
 from lanebench.plants import Circle, Limits, Scenario
 

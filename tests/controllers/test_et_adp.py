@@ -13,12 +13,11 @@ import pytest
 from scipy.integrate import quad
 
 from lanebench import controllers
-from lanebench.compare.metrics import actuator_penalty
 from lanebench.compare.simulate import simulate
 from lanebench.compare.suite import build_scenario, load_suite
 from lanebench.controllers.base import Problem
-from lanebench.controllers.et_adp import (BASIS_EXPONENTS, GRAD_EXPONENTS, EtADP, actuator_cost, basis_values,
-                                bounded_barrier, grad_monomials, gradient_matrix)
+from lanebench.controllers.et_adp import BASIS_EXPONENTS, GRAD_EXPONENTS, EtADP, basis_values, grad_monomials, gradient_matrix
+from lanebench.plants.cost import actuator_cost, actuator_penalty, bounded_barrier
 from lanebench.plants.errors import ConfigError
 
 

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 from lanebench.controllers import Controller
 from lanebench.plants import ConfigError
+from lanebench.plants.frames import to_frame, wrap
 
 
 class Kanayama(Controller):
@@ -31,8 +32,7 @@ class Kanayama(Controller):
         xd, yd, thd = self.problem.reference.state(t)
         v_d, w_d = self.problem.reference.feedforward(t)
         c, s = math.cos(x[2]), math.sin(x[2])
-        ex = c * (xd - x[0]) + s * (yd - x[1])
-        ey = -s * (xd - x[0]) + c * (yd - x[1])
-        eth = math.remainder(thd - x[2], 2 * math.pi)
+        ex, ey = to_frame(xd - x[0], yd - x[1], c, s)
+        eth = wrap(thd - x[2])
         k = self.config
         return (v_d * math.cos(eth) + k.k_x * ex, w_d + v_d * (k.k_y * ey + k.k_th * math.sin(eth)))
