@@ -33,7 +33,8 @@ import scipy.sparse as sp  # noqa: E402
 
 from lanebench import controllers  # noqa: E402
 from lanebench.compare.simulate import simulate  # noqa: E402
-from lanebench.compare.suite import build_scenario, load_suite  # noqa: E402
+from lanebench.compare.suite import load_suite  # noqa: E402
+from lanebench.plants import Scenario  # noqa: E402
 from lanebench.controllers.base import Problem  # noqa: E402
 
 SETTINGS = {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": True, "verbose": False,
@@ -57,7 +58,7 @@ def main() -> None:
     args = parser.parse_args()
     warnings.filterwarnings("error", message="cbf_qp")  # a fallback would mean timing a failure path
 
-    scenario = build_scenario(load_suite("paper").scenarios[0][1])
+    scenario = Scenario.from_spec(load_suite("paper").scenarios[0][1])
     problem = Problem.from_scenario(scenario)
     run_min, run_med, run_wall = best(lambda: simulate(controllers.make("cbf_qp"), scenario, seed=0), args.repeat)
 

@@ -18,7 +18,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from lanebench import controllers  # noqa: E402
 from lanebench.compare.simulate import simulate  # noqa: E402
-from lanebench.compare.suite import build_scenario, load_suite  # noqa: E402
+from lanebench.compare.suite import load_suite  # noqa: E402
+from lanebench.plants import Scenario  # noqa: E402
 
 ROWS = ("et_adp", "et_adp_cbf", "adp_periodic", "lqr")
 
@@ -28,7 +29,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args()
     suite = load_suite("paper")
-    scenario = build_scenario(suite.scenarios[0][1])
+    scenario = Scenario.from_spec(suite.scenarios[0][1])
     specs = dict(suite.controllers)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}, load {os.getloadavg()[0]:.2f}, "

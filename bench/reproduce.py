@@ -30,7 +30,8 @@ from lanebench import controllers
 from lanebench.compare.cli import main as lanebench
 from lanebench.compare.runner import run_suite
 from lanebench.compare.store import read_runs
-from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.compare.suite import load_suite
+from lanebench.plants import Scenario
 from lanebench.plants.cost import schedule
 
 SEEDS = 10
@@ -198,7 +199,7 @@ delta = inf), and the guards end the run at the first non-finite value, see the 
 def initial_barrier() -> tuple[float, float]:
     """h_cbf (paper mode) and B = k_p s / h at the paper's x0, as the controller evaluates them."""
     from lanebench.controllers.base import Problem
-    scenario = build_scenario(load_suite("paper").scenarios[0][1])
+    scenario = Scenario.from_spec(load_suite("paper").scenarios[0][1])
     ctrl = controllers.make("et_adp")
     ctrl.reset(Problem.from_scenario(scenario), seed=0)
     h = ctrl._observe(0.0, tuple(scenario.x0))[12]
@@ -217,7 +218,7 @@ def where(p: pd.DataFrame, cid: str, value: float) -> str:
 def drift_ms(q: float = 50) -> float:
     """Time [ms] for the feedforward u_ss(t) alone to drift by gamma from u_ss(t_k): percentile q over a period."""
     suite = load_suite("paper")
-    scenario = build_scenario(suite.scenarios[0][1])
+    scenario = Scenario.from_spec(suite.scenarios[0][1])
     gamma = controllers.get("et_adp").Config().gamma
     t = np.arange(0.0, scenario.reference.period, scenario.dt)
     rate = np.linalg.norm(np.gradient(scenario.reference.feedforwards(t), scenario.dt, axis=0), axis=1)

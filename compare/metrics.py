@@ -8,12 +8,69 @@ path point), whatever lane a controller itself uses.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from lanebench.compare.simulate import Trace
 from lanebench.plants import Scenario
 from lanebench.plants.cost import actuator_penalty, barrier_penalty
+
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One metric of the result contract: its key, table label, unit, direction and kind.
+
+    higher_is_better: the direction tables and stats mark as best (lower otherwise);
+    timing: measured with perf_counter, so it depends on the machine and its load;
+    group: safety, tracking, cost, resources or actuators; in_summary: a column of summary.csv.
+    """
+
+    name: str
+    label: str
+    unit: str = ""
+    higher_is_better: bool = False
+    timing: bool = False
+    group: str = ""
+    in_summary: bool = True
+
+    @property
+    def header(self) -> str:
+        """Table header: the label with its unit, e.g. ``time out [s]``."""
+        return f"{self.label} [{self.unit}]" if self.unit else self.label
+
+
+METRICS: tuple[Metric, ...] = (
+    Metric("steps", "steps", group="run", in_summary=False),
+    Metric("horizon_done", "simulated", "s", group="run", in_summary=False),
+    Metric("violated", "violation rate", group="safety"),  # a bool per run; tables show the rate
+    Metric("time_outside", "time out", "s", group="safety"),
+    Metric("max_excursion", "max exc.", "m", group="safety"),
+    Metric("min_margin", "min margin", "m", higher_is_better=True, group="safety"),
+    Metric("first_violation", "first violation", "s", higher_is_better=True, group="safety"),
+    Metric("rms_pos", "RMS pos", "m", group="tracking"),
+    Metric("rms_heading", "RMS heading", "rad", group="tracking"),
+    Metric("final_pos", "final pos", "m", group="tracking"),
+    Metric("J_quad", "J_quad", group="cost"),
+    Metric("J_paper", "J_paper", group="cost"),
+    Metric("updates", "updates", group="resources"),
+    Metric("reduction_pct", "reduction", "%", higher_is_better=True, group="resources"),
+    Metric("min_interevent", "min gap", "s", higher_is_better=True, group="resources"),
+    Metric("median_interevent", "median gap", "s", higher_is_better=True, group="resources"),
+    Metric("compute_p50_ms", "p50 update", "ms", timing=True, group="resources"),
+    Metric("compute_p95_ms", "p95 update", "ms", timing=True, group="resources"),
+    Metric("compute_max_ms", "max update", "ms", timing=True, group="resources"),
+    Metric("due_us", "trigger check", "us", timing=True, group="resources"),
+    Metric("compute_total_s", "compute", "s", timing=True, group="resources"),
+    Metric("saturated_frac", "saturated", group="actuators"),
+    Metric("max_abs_v", "max |v|", "m/s", group="actuators"),
+    Metric("max_abs_w", "max |w|", "rad/s", group="actuators"),
+)
+"""Every metric ``metrics()`` returns, in summary.csv's column order."""
+METRIC = {m.name: m for m in METRICS}
+SUMMARY_METRICS = tuple(m.name for m in METRICS if m.in_summary)
+TIMING = frozenset(m.name for m in METRICS if m.timing)
 
 METRIC_Q = np.eye(3)  # Q = I3 of Table I
 METRIC_R = np.eye(2)  # R = I2 of Table I
@@ -76,4 +133,4 @@ def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:
         max_abs_v=float(np.abs(trace.u[:, 0]).max()) if N else math.nan,
         max_abs_w=float(np.abs(trace.u[:, 1]).max()) if N else math.nan,
     )
-    return out
+    return {m.name: out[m.name] for m in METRICS}

@@ -25,9 +25,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from lanebench.compare.metrics import METRIC  # noqa: E402
 from lanebench.compare.tables import numeric  # noqa: E402
 from lanebench.compare.store import load_trace  # noqa: E402
-from lanebench.compare.suite import build_scenario  # noqa: E402
+from lanebench.plants import Scenario  # noqa: E402
 from lanebench.plants.errors import LanebenchError  # noqa: E402
 
 FORMATS = ("png", "pdf")
@@ -75,7 +76,7 @@ def lane_boundaries(reference, half_width: float, s: np.ndarray):
 
 def trajectory_figure(record: dict, trace: dict):
     """Fig. 2: the robot's path in the lane."""
-    scenario = build_scenario(record["scenario"])
+    scenario = Scenario.from_spec(record["scenario"])
     ref = scenario.reference
     t_end = float(trace["t"][-1]) if len(trace["t"]) > 1 else scenario.horizon
     span = min(t_end, ref.period) if ref.closed else t_end
@@ -162,7 +163,7 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
         record = json.loads((records_dir / f"{row.run_id}.json").read_text())
         spec = json.dumps(record["scenario"], sort_keys=True)
         if spec not in scenarios:
-            scenarios[spec] = build_scenario(record["scenario"])
+            scenarios[spec] = Scenario.from_spec(record["scenario"])
         scenario = scenarios[spec]
         if key not in curves:
             curves[key] = (np.linspace(0.0, scenario.horizon, MARGIN_POINTS), [])
@@ -229,8 +230,8 @@ def pareto_figure(summary: pd.DataFrame):
             v = np.array([x for x in values if np.isfinite(x) and x > 0])
             if len(v) and v.max() > 10 * v.min():
                 axis("log")
-        ax.set_xlabel("updates (median)")
-        ax.set_ylabel("J_quad (median)")
+        ax.set_xlabel(f"{METRIC['updates'].header} (median)")
+        ax.set_ylabel(f"{METRIC['J_quad'].header} (median)")
         ax.set_title(scenario, fontsize=9)
         ax.grid(alpha=0.3, which="both")
     fig.colorbar(sc, ax=axes[0].tolist(), label="violation rate")

@@ -18,6 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from lanebench.compare import plots, stats
+from lanebench.compare.metrics import METRIC
 from lanebench.compare.store import atomic_write, read_runs
 from lanebench.compare.tables import load_summary, render
 
@@ -90,13 +91,14 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     controllers = list(dict.fromkeys(summary["controller"]))
     baseline = baseline or controllers[0]
     desc = stats.describe(summary, metrics, seed=seed)
-    safety = [m for m in metrics if m in stats.SAFETY_METRICS]
+    safety = [m for m in metrics if METRIC[m].group == "safety"]
 
     def table(group, violation=True):
         cells, bold = stats.stats_table(desc, group, violation)
         return render(cells, "md", bold)
 
-    others = [m for m in metrics if m not in stats.SAFETY_METRICS]
+    others = [m for m in metrics if METRIC[m].group != "safety"]
+    higher = [m for m in metrics if METRIC[m].higher_is_better]
     pairs = stats.paired(summary, baseline, metrics) if len(controllers) > 1 else pd.DataFrame()
     figures = plots.plot_suite(out, summary, out / "figures")
     rel = lambda p: Path(os.path.relpath(Path(p).resolve(), dest.parent.resolve())).as_posix()  # noqa: E731
@@ -104,8 +106,10 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
              "Per (scenario, controller): `n` runs with metrics (status ok or diverged; errored runs have none) "
              f"summarised by each cell; mean with a percentile-bootstrap {stats.CONFIDENCE:.0%} CI "
              f"({stats.BOOTSTRAP_RESAMPLES} resamples, seed {seed}); violation rate with the Wilson interval. "
-             "Bold: best value of the column within its scenario (lower is better except for min_margin). "
-             "Timing metrics (compute_*) depend on the machine and its load.", "",
+             "Bold: best value of the column within its scenario (lower is better"
+             f"{' except for ' + ', '.join(higher) if higher else ''}). "
+             f"Timing metrics ({', '.join(m for m in metrics if METRIC[m].timing) or 'none here'}) depend on "
+             "the machine and its load.", "",
              "## Safety", "", table(safety), "## Tracking, cost and resources", "", table(others, violation=False)]
     if len(pairs):
         lines += [f"## Paired comparison against `{baseline}`", "",

@@ -23,7 +23,8 @@ from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.simulate import simulate
 from lanebench.compare.store import finished_ids, provenance, read_runs, write_run, write_summary
-from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_scenario
+from lanebench.compare.suite import RunSpec, Suite, SuiteError
+from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
 
 
@@ -36,7 +37,7 @@ def run_one(spec: RunSpec) -> tuple[dict, object]:
               "controller_id": spec.controller_id, "seed": spec.seed, "case": spec.case,
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
-    scenario = build_scenario(spec.scenario)
+    scenario = Scenario.from_spec(spec.scenario)
     params = {k: v for k, v in spec.controller.items() if k != "kind"}
     trace = None
     try:

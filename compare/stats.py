@@ -20,17 +20,15 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
+from lanebench.compare.metrics import METRIC
 from lanebench.compare.tables import check_metrics, format_cell, numeric
 from lanebench.plants.errors import LanebenchError
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 20240  # default seed of the bootstrap resampling
-SAFETY_METRICS = ("time_outside", "max_excursion", "min_margin")
-PERFORMANCE_METRICS = ("rms_pos", "J_quad", "J_paper", "updates", "compute_p50_ms")
-STAT_METRICS = SAFETY_METRICS + PERFORMANCE_METRICS
-HIGHER_IS_BETTER = frozenset({"min_margin", "reduction_pct", "min_interevent", "median_interevent"})
-TIMING_METRICS = frozenset({"compute_p50_ms", "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s"})
+STAT_METRICS = ("time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper", "updates",
+                "compute_p50_ms")  # the default selection; what each one is comes from compare.metrics.METRIC
 
 
 def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES,
@@ -198,7 +196,8 @@ def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS, violation: bool = True
         cells[mean_col] = [f"{_fmt(v)} [{_fmt(lo)}, {_fmt(hi)}]" for v, lo, hi in
                            zip(desc[f"{m}_mean"], desc[f"{m}_ci_lo"], desc[f"{m}_ci_hi"])]
         cells[med_col] = [_fmt(v) for v in desc[f"{m}_median"]]
-        columns += [(mean_col, f"{m}_mean", m in HIGHER_IS_BETTER), (med_col, f"{m}_median", m in HIGHER_IS_BETTER)]
+        higher = METRIC[m].higher_is_better
+        columns += [(mean_col, f"{m}_mean", higher), (med_col, f"{m}_median", higher)]
     for col, source, higher in columns:
         bold[col] = False
         for idx in groups.values():

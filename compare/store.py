@@ -25,13 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-SUMMARY_COLUMNS = (
-    "run_id", "suite", "scenario", "controller", "seed", "status", "violated", "time_outside",
-    "max_excursion", "min_margin", "first_violation", "rms_pos", "rms_heading", "final_pos", "J_quad",
-    "J_paper", "updates", "reduction_pct", "min_interevent", "median_interevent", "compute_p50_ms",
-    "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s", "saturated_frac", "max_abs_v",
-    "max_abs_w",
-)
+from lanebench.compare.metrics import SUMMARY_METRICS
+
+ID_COLUMNS = ("run_id", "suite", "scenario", "controller", "seed", "status")
+SUMMARY_COLUMNS = ID_COLUMNS + SUMMARY_METRICS  # then one column per metric of compare.metrics.METRICS
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -90,7 +87,7 @@ def summary_row(record: dict) -> dict:
     m = record.get("metrics", {})
     row = {"run_id": record["run_id"], "suite": record["suite"], "scenario": record["scenario_id"],
            "controller": record["controller_id"], "seed": record["seed"], "status": record["status"]}
-    for col in SUMMARY_COLUMNS[6:]:
+    for col in SUMMARY_METRICS:
         row[col] = m.get(col, "")
     return row
 

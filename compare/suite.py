@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from lanebench import controllers
-from lanebench.plants import Limits, Scenario, make_reference
+from lanebench.plants import Scenario, make_reference
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
@@ -320,33 +320,10 @@ def _scenario(row: dict, where: str) -> dict:
         _fail(where, "limits", limits, "must be a table with v_max and w_max (and optionally v_min, w_min)")
     _check_keys(where + "limits.", limits, LIMIT_KEYS)
     try:
-        scenario = build_scenario({k: v for k, v in row.items() if k != "id"})
+        scenario = Scenario.from_spec({k: v for k, v in row.items() if k != "id"})
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
-    return scenario_spec(scenario)
-
-
-def build_scenario(spec: dict) -> Scenario:
-    """A Scenario from a (resolved or raw) scenario spec without ``id``."""
-    spec = dict(spec)
-    ref = dict(spec.pop("reference"))
-    lim = dict(spec.pop("limits"))
-    for key in ("v_max", "w_max"):
-        if key not in lim:
-            raise ConfigError(f"limits.{key}", None, "is required")
-    neg = lambda v: -v if isinstance(v, (int, float)) and not isinstance(v, bool) else v  # noqa: E731
-    limits = Limits(lim.get("v_min", neg(lim["v_max"])), lim["v_max"], lim.get("w_min", neg(lim["w_max"])), lim["w_max"])
-    return Scenario(reference=make_reference(ref.pop("kind"), **ref), limits=limits, **spec)
-
-
-def scenario_spec(s: Scenario) -> dict:
-    """The resolved, JSON-friendly spec of a scenario (``build_scenario`` inverts it)."""
-    lim = s.limits
-    return {"reference": s.reference.params(), "lane_half_width": s.lane_half_width, "x0": list(s.x0),
-            "horizon": s.horizon, "dt": s.dt,
-            "limits": {"v_min": lim.v_min, "v_max": lim.v_max, "w_min": lim.w_min, "w_max": lim.w_max},
-            "noise_std": list(s.noise_std), "disturbance": list(s.disturbance),
-            "allow_outside_start": s.allow_outside_start}
+    return scenario.to_spec()
 
 
 def _controller(where: str, row: dict) -> dict:

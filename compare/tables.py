@@ -11,17 +11,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lanebench.compare.metrics import METRIC, SUMMARY_METRICS
 from lanebench.plants.errors import LanebenchError
 
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
                    "updates", "reduction_pct", "compute_p50_ms", "compute_total_s")
 FORMATS = ("md", "csv", "latex")
-LABELS = {"violated": "violation rate", "time_outside": "time out [s]", "max_excursion": "max exc. [m]",
-          "min_margin": "min margin [m]", "rms_pos": "RMS pos [m]", "final_pos": "final pos [m]",
-          "rms_heading": "RMS heading [rad]", "J_quad": "J_quad", "J_paper": "J_paper", "updates": "updates",
-          "reduction_pct": "reduction [%]", "compute_p50_ms": "p50 update [ms]",
-          "compute_p95_ms": "p95 update [ms]", "compute_total_s": "compute [s]",
-          "saturated_frac": "saturated", "min_interevent": "min gap [s]"}
 
 
 def load_summary(out: Path) -> pd.DataFrame:
@@ -41,7 +36,7 @@ def check_metrics(summary: pd.DataFrame, metrics) -> None:
     """Raise LanebenchError naming the first metric that is not a summary column."""
     unknown = [m for m in metrics if m not in summary.columns]
     if unknown:
-        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(summary.columns[6:])}")
+        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(SUMMARY_METRICS)}")
 
 
 def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
@@ -81,7 +76,7 @@ def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = Non
     in bold (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV)."""
     if fmt == "csv":
         return table.to_csv(index=False)
-    header = [LABELS.get(c, c) for c in table.columns]
+    header = [METRIC[c].header if c in METRIC else c for c in table.columns]
     body = [[format_cell(v) for v in row] for row in table.itertuples(index=False)]
     marks = bold.to_numpy(dtype=bool) if bold is not None else None
     if fmt == "md":

@@ -9,7 +9,7 @@ import numpy as np
 
 from lanebench.plants.errors import ConfigError
 from lanebench.plants.lane import Lane
-from lanebench.plants.references import Reference
+from lanebench.plants.references import Reference, make_reference
 from lanebench.plants.unicycle import Limits, Unicycle
 
 
@@ -85,3 +85,27 @@ class Scenario:
         v_ss, w_ss = self.reference.peak_feedforward()
         lim = self.limits
         return np.array([min(-lim.v_min, lim.v_max) - v_ss, min(-lim.w_min, lim.w_max) - w_ss])
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "Scenario":
+        """A Scenario from a plain spec (a suite's scenario row without ``id``, or ``to_spec()``'s output):
+        ``reference`` and ``limits`` are tables; v_min / w_min default to -v_max / -w_max."""
+        spec = dict(spec)
+        ref = dict(spec.pop("reference"))
+        lim = dict(spec.pop("limits"))
+        for key in ("v_max", "w_max"):
+            if key not in lim:
+                raise ConfigError(f"limits.{key}", None, "is required")
+        neg = lambda v: -v if isinstance(v, (int, float)) and not isinstance(v, bool) else v  # noqa: E731
+        limits = Limits(lim.get("v_min", neg(lim["v_max"])), lim["v_max"], lim.get("w_min", neg(lim["w_max"])),
+                        lim["w_max"])
+        return cls(reference=make_reference(ref.pop("kind"), **ref), limits=limits, **spec)
+
+    def to_spec(self) -> dict:
+        """The resolved, JSON-friendly spec of this scenario, every default filled in (``from_spec`` inverts it)."""
+        lim = self.limits
+        return {"reference": self.reference.params(), "lane_half_width": self.lane_half_width, "x0": list(self.x0),
+                "horizon": self.horizon, "dt": self.dt,
+                "limits": {"v_min": lim.v_min, "v_max": lim.v_max, "w_min": lim.w_min, "w_max": lim.w_max},
+                "noise_std": list(self.noise_std), "disturbance": list(self.disturbance),
+                "allow_outside_start": self.allow_outside_start}

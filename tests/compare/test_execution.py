@@ -5,7 +5,7 @@ import pytest
 
 from lanebench.compare import cli, runner
 from lanebench.compare.runner import run_suite
-from lanebench.compare.stats import TIMING_METRICS
+from lanebench.compare.metrics import TIMING
 from lanebench.compare.suite import load_suite
 from suite_text import suite_toml
 
@@ -25,7 +25,7 @@ sweep = { offset = [-0.5, 0.5] }
 
 def results_without_timing(out):
     summary = pd.read_csv(out / "summary.csv")
-    return summary.drop(columns=sorted(TIMING_METRICS)).sort_values("run_id").reset_index(drop=True)
+    return summary.drop(columns=sorted(TIMING)).sort_values("run_id").reset_index(drop=True)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,8 @@ import pytest
 from lanebench.compare import plots
 from lanebench.compare.runner import run_suite
 from lanebench.compare.store import load_trace
-from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.compare.suite import load_suite
+from lanebench.plants import Scenario
 from lanebench.compare.tables import load_summary
 from suite_text import suite_toml
 
@@ -57,7 +58,7 @@ def test_run_figures_written_with_labels(results):
 def test_lane_boundaries_are_at_half_width(results):
     """Independent check: the geometric lane offset of each boundary point is +-r_hw."""
     out, records = results
-    scenario = build_scenario(records[0]["scenario"])
+    scenario = Scenario.from_spec(records[0]["scenario"])
     s = np.linspace(0, scenario.reference.period, 50)
     _, left, right = plots.lane_boundaries(scenario.reference, 0.2, s)
     np.testing.assert_allclose(scenario.lane.offsets(left, s), 0.2, atol=1e-9)
@@ -75,7 +76,7 @@ def test_suite_figures(results, tmp_path):
     # the median curve of lqr at t = 0 is the initial geometric margin r_hw - |d(x0)|
     t, m = plots.margin_curves(out, summary)[("ellipse", "lqr")]
     rec = json.loads((out / "runs" / f"{records[0]['run_id']}.json").read_text())
-    sc = build_scenario(rec["scenario"])
+    sc = Scenario.from_spec(rec["scenario"])
     x0 = load_trace(out, records[0]["run_id"])["x"][0]
     assert m.shape == (2, plots.MARGIN_POINTS)
     assert m[0, 0] == pytest.approx(0.2 - abs(sc.lane.offset(x0, 0.0)), abs=1e-12)

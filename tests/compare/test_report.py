@@ -5,7 +5,7 @@ import shlex
 import pandas as pd
 
 from lanebench.compare import cli
-from lanebench.compare.stats import TIMING_METRICS
+from lanebench.compare.metrics import TIMING
 from suite_text import suite_toml
 
 SUITE = suite_toml("rep", """
@@ -36,7 +36,7 @@ def test_report_has_tables_figures_provenance_and_a_working_command(tmp_path, ca
     argv[argv.index("--out") + 1] = str(tmp_path / "again")
     capsys.readouterr()
     assert cli.main(argv[1:]) == 0
-    cols = lambda d: pd.read_csv(d / "summary.csv").drop(columns=sorted(TIMING_METRICS))  # noqa: E731
+    cols = lambda d: pd.read_csv(d / "summary.csv").drop(columns=sorted(TIMING))  # noqa: E731
     pd.testing.assert_frame_equal(cols(out), cols(tmp_path / "again"))
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from lanebench.compare.runner import run_suite
-from lanebench.compare.stats import TIMING_METRICS
+from lanebench.compare.metrics import TIMING
 from lanebench.compare.store import finished_ids, load_trace
 from lanebench.compare.suite import load_suite
 from suite_text import suite_toml
@@ -27,7 +27,7 @@ sweep = { mode = "random", draws = 8, offset = [-0.8, 0.8], heading = [-0.3, 0.3
 def comparable(record):
     """A record without what legitimately differs between two executions (timing, provenance)."""
     rec = {k: v for k, v in record.items() if k != "provenance"}
-    rec["metrics"] = {k: v for k, v in rec["metrics"].items() if k not in TIMING_METRICS}
+    rec["metrics"] = {k: v for k, v in rec["metrics"].items() if k not in TIMING}
     return rec
 
 

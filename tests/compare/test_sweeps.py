@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from lanebench.compare.suite import SuiteError, load_suite, run_seed
+from lanebench.plants import Scenario
 from suite_text import suite_toml
 
 DEFAULTS = "lane_half_width = 0.2\nnoise_std = [0.01, 0.02, 0.03]\ndisturbance = [0.1, 0.2]\n"
@@ -63,7 +64,6 @@ def test_draws_do_not_depend_on_count_order_or_other_rows(tmp_path):
 
 
 def test_random_draws_lie_in_their_ranges_and_set_the_scenario(tmp_path):
-    from lanebench.compare.suite import build_scenario
     runs = [r for r in write(tmp_path, RANDOM.replace("DRAWS", "40")).runs() if r.controller_id == "lqr"]
     draws = np.array([[v for _, v in r.draw] for r in runs])
     assert [k for k, _ in runs[0].draw] == ["offset", "heading", "noise_scale", "disturbance_scale"]
@@ -71,7 +71,7 @@ def test_random_draws_lie_in_their_ranges_and_set_the_scenario(tmp_path):
     assert draws[:, 0].std() > 0.2  # really spread over the range, not one value
     for r in runs[:6]:
         d = dict(r.draw)
-        sc = build_scenario(r.scenario)
+        sc = Scenario.from_spec(r.scenario)
         # independent check of the placement: the geometric lane offset of x0 is offset x r_hw
         assert sc.lane.offset(sc.x0[:2], 0.0) == pytest.approx(d["offset"] * 0.2, abs=1e-9)
         assert sc.x0[2] == pytest.approx(sc.reference.state(0.0)[2] + d["heading"], abs=1e-12)

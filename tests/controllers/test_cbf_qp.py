@@ -14,13 +14,13 @@ from scipy.optimize import brentq
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.simulate import simulate
-from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Problem
 from lanebench.controllers.cbf_qp import OSQPCore, QPDataError, QpsolversCore
 from lanebench.controllers.registry import _REGISTERED
 from lanebench.plants import Circle, ConfigError, Ellipse, FigureEight, Limits, Scenario, Sine
 
-PAPER = build_scenario(load_suite("paper").scenarios[0][1])
+PAPER = Scenario.from_spec(load_suite("paper").scenarios[0][1])
 
 
 def projection(u_nom, a, b, lo, hi, H, rho, rho1):
@@ -261,7 +261,7 @@ def test_lookahead_filter_keeps_lqr_in_a_narrow_lane_on_a_figure_eight():
 
 
 def test_qpsolvers_route_gives_the_same_inputs():
-    scenario = build_scenario({**load_suite("paper").scenarios[0][1], "horizon": 1.0})
+    scenario = Scenario.from_spec({**load_suite("paper").scenarios[0][1], "horizon": 1.0})
     a, _ = _run(scenario)
     b, _ = _run(scenario, solver="qpsolvers:osqp")
     assert np.allclose(a.u_cmd, b.u_cmd, atol=1e-4)
@@ -316,7 +316,7 @@ def test_any_registered_nominal_is_wrapped_reset_with_the_seed_and_advanced():
     try:
         f = controllers.make("cbf_qp", nominal="constant_probe", nominal_params={"v": 0.4})
         assert f.resolved()["nominal_params"] == {"v": 0.4}
-        scenario = build_scenario({**load_suite("paper").scenarios[0][1], "horizon": 0.05})
+        scenario = Scenario.from_spec({**load_suite("paper").scenarios[0][1], "horizon": 0.05})
         trace = simulate(f, scenario, seed=11)
         assert log == {"seed": 11, "advanced": scenario.steps}
         assert np.allclose(trace.u_cmd[1:], [0.4, 0.1], atol=1e-6)  # row inactive: clip(u_nom) = u_nom
@@ -329,7 +329,7 @@ def test_entry_point_plugin_as_nominal():
         pytest.skip("example plugin not installed (pip install ./examples/kanayama_plugin)")
     f = controllers.make("cbf_qp", nominal="kanayama")
     assert f.resolved()["nominal_params"] == {"k_x": 2.0, "k_y": 8.0, "k_th": 4.0}
-    trace, m = _run(build_scenario({**load_suite("paper").scenarios[0][1], "horizon": 2.0}), nominal="kanayama")
+    trace, m = _run(Scenario.from_spec({**load_suite("paper").scenarios[0][1], "horizon": 2.0}), nominal="kanayama")
     assert not m["violated"]
 
 

@@ -14,16 +14,17 @@ from scipy.integrate import quad
 
 from lanebench import controllers
 from lanebench.compare.simulate import simulate
-from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Problem
 from lanebench.controllers.et_adp import BASIS_EXPONENTS, GRAD_EXPONENTS, EtADP, basis_values, grad_monomials, gradient_matrix
+from lanebench.plants import Scenario
 from lanebench.plants.cost import actuator_cost, actuator_penalty, bounded_barrier
 from lanebench.plants.errors import ConfigError
 
 
 @pytest.fixture(scope="module")
 def scenario():
-    return build_scenario(load_suite("paper").scenarios[0][1])
+    return Scenario.from_spec(load_suite("paper").scenarios[0][1])
 
 
 def _ready(scenario, seed=0, **params) -> EtADP:
