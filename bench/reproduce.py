@@ -14,7 +14,6 @@ report is typed by hand except the fixed prose; every number comes from the stor
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform

@@ -27,7 +27,7 @@ import pandas as pd  # noqa: E402
 
 from lanebench.compare.metrics import METRIC  # noqa: E402
 from lanebench.compare.tables import numeric  # noqa: E402
-from lanebench.compare.store import load_trace  # noqa: E402
+from lanebench.compare.store import load_trace, run_ids, run_path, trace_path  # noqa: E402
 from lanebench.plants import Scenario  # noqa: E402
 from lanebench.plants.errors import LanebenchError  # noqa: E402
 
@@ -39,15 +39,15 @@ BAND = (10, 90)  # percentiles of the margin band
 
 def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
     """The record and the trace arrays of one stored run."""
-    out = Path(out)
-    path = out / "runs" / f"{run_id}.json"
+    path = run_path(out, run_id)
     if not path.is_file():
-        known = sorted(p.stem for p in (out / "runs").glob("*.json"))
+        known = run_ids(out)
         hint = f"; known: {', '.join(known[:8])}{' ...' if len(known) > 8 else ''}" if known else ""
         raise LanebenchError(f"--run: no run {run_id!r} in {out}{hint}")
     record = json.loads(path.read_text())
-    if not (out / "traces" / f"{run_id}.npz").is_file():
-        raise LanebenchError(f"run {run_id} has no trace in {out / 'traces'} (status {record.get('status')})")
+    if not trace_path(out, run_id).is_file():
+        raise LanebenchError(f"run {run_id} has no trace in {trace_path(out, run_id).parent} "
+                             f"(status {record.get('status')})")
     return record, load_trace(out, run_id)
 
 
@@ -155,12 +155,11 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
     """
     curves: dict[tuple[str, str], tuple[np.ndarray, list]] = {}
     scenarios: dict[str, object] = {}
-    records_dir = Path(out) / "runs"
     for row in summary[summary["status"] != "error"].itertuples(index=False):
         key = (row.scenario, row.controller)
-        if not (Path(out) / "traces" / f"{row.run_id}.npz").is_file():
+        if not trace_path(out, row.run_id).is_file():
             continue
-        record = json.loads((records_dir / f"{row.run_id}.json").read_text())
+        record = json.loads(run_path(out, row.run_id).read_text())
         spec = json.dumps(record["scenario"], sort_keys=True)
         if spec not in scenarios:
             scenarios[spec] = Scenario.from_spec(record["scenario"])

@@ -22,7 +22,8 @@ from typing import Callable, Iterable
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import finished_ids, provenance, read_runs, write_run, write_summary
+from lanebench.compare.store import (finished_ids, forget, provenance, read_runs, remove_stale_temporaries, write_run,
+                                     write_summary)
 from lanebench.compare.suite import RunSpec, Suite, SuiteError
 from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
@@ -103,19 +104,6 @@ def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
     return [r for r in runs if {r.controller_id, r.scenario_id, r.run_id} & wanted]
 
 
-def _remove_stale_temporaries(out: Path) -> None:
-    """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
-    for folder in (out / "runs", out / "traces"):
-        for tmp in folder.glob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
-
-
-def _forget(out: Path, run_ids: Iterable[str]) -> None:
-    for rid in run_ids:
-        (out / "runs" / f"{rid}.json").unlink(missing_ok=True)
-        (out / "traces" / f"{rid}.npz").unlink(missing_ok=True)
-
-
 def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterable[str] | None = None,
               fresh: bool = False, progress: Callable[[int, int], None] | None = None,
               dask: str | None = None) -> list[dict]:
@@ -133,10 +121,10 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _remove_stale_temporaries(out)
+    remove_stale_temporaries(out)
     runs = select(suite.runs(), only)
     if fresh:
-        _forget(out, (r.run_id for r in runs))
+        forget(out, (r.run_id for r in runs))
     done = finished_ids(out)
     todo = [r for r in runs if r.run_id not in done]
     total, count = len(runs), len(runs) - len(todo)

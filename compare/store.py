@@ -22,6 +22,7 @@ import sys
 import warnings
 from importlib import metadata
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
@@ -29,6 +30,21 @@ from lanebench.compare.metrics import SUMMARY_METRICS
 
 ID_COLUMNS = ("run_id", "suite", "scenario", "controller", "seed", "status")
 SUMMARY_COLUMNS = ID_COLUMNS + SUMMARY_METRICS  # then one column per metric of compare.metrics.METRICS
+
+
+def run_path(out: Path, run_id: str) -> Path:
+    """DIR/runs/<run_id>.json: the record that marks a run finished."""
+    return Path(out) / "runs" / f"{run_id}.json"
+
+
+def trace_path(out: Path, run_id: str) -> Path:
+    """DIR/traces/<run_id>.npz: the run's arrays."""
+    return Path(out) / "traces" / f"{run_id}.npz"
+
+
+def summary_path(out: Path) -> Path:
+    """DIR/summary.csv."""
+    return Path(out) / "summary.csv"
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -62,15 +78,15 @@ def write_run(out: Path, record: dict, trace=None) -> None:
         buf = io.BytesIO()
         np.savez_compressed(buf, t=trace.t, x=trace.x, x_ref=trace.x_ref, u=trace.u, u_cmd=trace.u_cmd,
                             updated=trace.updated)
-        atomic_write(out / "traces" / f"{run_id}.npz", buf.getvalue())
+        atomic_write(trace_path(out, run_id), buf.getvalue())
     text = json.dumps(_json_safe(record), indent=1, sort_keys=True, allow_nan=False)
-    atomic_write(out / "runs" / f"{run_id}.json", text.encode())
+    atomic_write(run_path(out, run_id), text.encode())
 
 
 def read_runs(out: Path) -> list[dict]:
     """Every readable run record in DIR/runs; unreadable ones are skipped with a warning."""
     records = []
-    for path in sorted((Path(out) / "runs").glob("*.json")):
+    for path in sorted(run_path(out, "*").parent.glob("*.json")):
         try:
             records.append(json.loads(path.read_text()))
         except (OSError, json.JSONDecodeError) as exc:
@@ -99,14 +115,34 @@ def write_summary(out: Path, records: list[dict]) -> Path:
     writer.writeheader()
     for record in records:
         writer.writerow(summary_row(record))
-    path = Path(out) / "summary.csv"
+    path = summary_path(out)
     atomic_write(path, buf.getvalue().encode())
     return path
 
 
 def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:
-    with np.load(Path(out) / "traces" / f"{run_id}.npz") as data:
+    """The arrays of one stored run (see ``write_run``)."""
+    with np.load(trace_path(out, run_id)) as data:
         return {k: data[k] for k in data.files}
+
+
+def run_ids(out: Path) -> list[str]:
+    """The ids of the run records in DIR, sorted."""
+    return sorted(p.stem for p in run_path(out, "*").parent.glob("*.json"))
+
+
+def remove_stale_temporaries(out: Path) -> None:
+    """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
+    for folder in (run_path(out, "*").parent, trace_path(out, "*").parent):
+        for tmp in folder.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+
+def forget(out: Path, run_ids_: Iterable[str]) -> None:
+    """Delete the record and trace of each run id (a fresh rerun)."""
+    for rid in run_ids_:
+        run_path(out, rid).unlink(missing_ok=True)
+        trace_path(out, rid).unlink(missing_ok=True)
 
 
 @functools.cache

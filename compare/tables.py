@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from lanebench.compare.metrics import METRIC, SUMMARY_METRICS
+from lanebench.compare.store import summary_path
 from lanebench.plants.errors import LanebenchError
 
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
@@ -20,7 +21,7 @@ FORMATS = ("md", "csv", "latex")
 
 
 def load_summary(out: Path) -> pd.DataFrame:
-    path = Path(out) / "summary.csv"
+    path = summary_path(out)
     if not path.is_file():
         raise LanebenchError(f"{path}: no summary.csv (is {out} a lanebench results folder?)")
     return pd.read_csv(path)
