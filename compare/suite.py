@@ -17,7 +17,7 @@ import numpy as np
 
 from lanebench import controllers
 from lanebench.plants import Scenario, make_reference
-from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_keys, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
 SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
@@ -132,12 +132,6 @@ def _fail(where: str, field: str, value, reason: str):
     raise ConfigError(f"{where}{field}", value, reason)
 
 
-def _check_keys(where: str, table: dict, known) -> None:
-    for key in table:
-        if key not in known:
-            _fail(where, key, table[key], f"unknown key{did_you_mean(key, list(known))}; known: {', '.join(known)}")
-
-
 def _check_finite(where: str, value) -> None:
     """Reject NaN and Inf anywhere in the file (TOML allows nan and inf literals)."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -149,7 +143,7 @@ def _check_finite(where: str, value) -> None:
 
 def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     _check_finite("", data)
-    _check_keys("", data, SUITE_KEYS)
+    check_keys(data, SUITE_KEYS)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:
         _fail("", "name", name, "must be a non-empty string")
@@ -160,7 +154,7 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     defaults = data.get("scenario_defaults", {})
     if not isinstance(defaults, dict):
         _fail("", "scenario_defaults", defaults, "must be a table")
-    _check_keys("scenario_defaults.", defaults, [k for k in SCENARIO_KEYS if k != "id"])
+    check_keys(defaults, [k for k in SCENARIO_KEYS if k != "id"], "scenario_defaults.")
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
     rows = _unique_rows(data, "controllers", _controller)
@@ -177,7 +171,7 @@ def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ..
         return spec, tuple(Case(0, s, s, spec) for s in seeds)
     if not isinstance(sweep, dict):
         _fail(where, "sweep", sweep, "must be a table")
-    _check_keys(where + "sweep.", sweep, SWEEP_KEYS)
+    check_keys(sweep, SWEEP_KEYS, where + "sweep.")
     if "x0" not in base and isinstance(base.get("reference"), dict) and "kind" in base["reference"]:
         base["x0"] = _apply_draw(base, {"offset": 0.0})["x0"]  # on the centreline at t = 0
     spec = _scenario(base, where)
@@ -308,7 +302,7 @@ def _unique_rows(data: dict, key: str, resolve) -> list[tuple[str, dict]]:
 
 def _scenario(row: dict, where: str) -> dict:
     """Validate a scenario row by building it; return its resolved spec (all defaults filled in)."""
-    _check_keys(where, row, SCENARIO_KEYS)
+    check_keys(row, SCENARIO_KEYS, where)
     for key in ("reference", "lane_half_width", "x0", "limits"):
         if key not in row:
             _fail(where, key, None, "is required")
@@ -318,7 +312,7 @@ def _scenario(row: dict, where: str) -> dict:
     limits = row["limits"]
     if not isinstance(limits, dict):
         _fail(where, "limits", limits, "must be a table with v_max and w_max (and optionally v_min, w_min)")
-    _check_keys(where + "limits.", limits, LIMIT_KEYS)
+    check_keys(limits, LIMIT_KEYS, where + "limits.")
     try:
         scenario = Scenario.from_spec({k: v for k, v in row.items() if k != "id"})
     except ConfigError as exc:

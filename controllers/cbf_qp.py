@@ -46,7 +46,7 @@ import scipy.sparse as sp
 
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.registry import make, register
-from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_number
 from lanebench.plants.frames import to_frame
 
 # OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
@@ -262,14 +262,11 @@ class CBFQP(Controller):
 
         def __post_init__(self):
             for name in ("lookahead", "lam", "eps_abs", "eps_rel", "tol"):
-                if getattr(self, name) <= 0:
-                    raise ConfigError(name, getattr(self, name), "must be positive")
+                check_number(name, getattr(self, name), "positive")
             if min(self.H) <= 0:
                 raise ConfigError("H", list(self.H), "both weights must be positive")
-            if self.slack_weight < 0:
-                raise ConfigError("slack_weight", self.slack_weight, "must be >= 0 (0 = hard CBF row)")
-            if self.slack_linear < 0:
-                raise ConfigError("slack_linear", self.slack_linear, "must be >= 0")
+            check_number("slack_weight", self.slack_weight, "non-negative")  # 0 = hard CBF row
+            check_number("slack_linear", self.slack_linear, "non-negative")
             if self.max_iter < 1:
                 raise ConfigError("max_iter", self.max_iter, "must be at least 1")
             if self.solver != "osqp":

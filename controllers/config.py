@@ -12,16 +12,12 @@ import math
 import types
 import typing
 
-from lanebench.plants.errors import ConfigError, did_you_mean
+from lanebench.plants.errors import ConfigError, check_keys
 
 
 def build_config(cls: type, params: dict, where: str = ""):
     """``cls(**params)`` with every key and value checked; raises ConfigError naming the field."""
-    names = [f.name for f in dataclasses.fields(cls)]
-    for key in params:
-        if key not in names:
-            raise ConfigError(key, params[key], f"unknown key{' of ' + where if where else ''}"
-                                                 f"{did_you_mean(key, names)}; known: {', '.join(names)}")
+    check_keys(params, [f.name for f in dataclasses.fields(cls)], owner=where)
     hints = typing.get_type_hints(cls)
     values = {key: _coerce(key, value, hints[key]) for key, value in params.items()}
     missing = [f.name for f in dataclasses.fields(cls)

@@ -40,7 +40,7 @@ from lanebench.controllers.lqr import IDENTITY3, check_weights
 from lanebench.controllers.registry import register
 from lanebench.plants import cost
 from lanebench.plants.cost import actuator_cost, bounded_barrier, schedule
-from lanebench.plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError, check_number
 from lanebench.plants.frames import to_frame, wrap
 
 def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
@@ -145,11 +145,9 @@ class EtADP(Controller):
 
         def __post_init__(self):
             for name in ("alpha_1", "alpha_2", "probing_std", "probing_until"):
-                if getattr(self, name) < 0:
-                    raise ConfigError(name, getattr(self, name), "must be non-negative")
+                check_number(name, getattr(self, name), "non-negative")
             for name in ("alpha", "gamma", "k_p", "c", "h_min", "probing_bound"):
-                if getattr(self, name) <= 0:
-                    raise ConfigError(name, getattr(self, name), "must be positive")
+                check_number(name, getattr(self, name), "positive")
             try:
                 Q = np.array(self.Q, dtype=float)
             except ValueError:

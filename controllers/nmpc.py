@@ -58,7 +58,7 @@ from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedule
 from lanebench.controllers.registry import register
 from lanebench.controllers.triggers import make_trigger
-from lanebench.plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError, check_number
 from lanebench.plants.frames import to_frame
 
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # P_N entries in the parameter vector
@@ -272,12 +272,10 @@ class NMPC(Controller):
                 if getattr(self, name) < least:
                     raise ConfigError(name, getattr(self, name), f"must be at least {least}")
             for name in ("delta", "slack_weight", "tol"):
-                if getattr(self, name) <= 0:
-                    raise ConfigError(name, getattr(self, name), "must be positive")
+                check_number(name, getattr(self, name), "positive")
             if self.solver == "fatrop" and self.hessian == "gauss_newton":
                 raise ConfigError("hessian", self.hessian, "fatrop takes the exact Hessian only")
-            if self.lane_margin < 0:
-                raise ConfigError("lane_margin", self.lane_margin, "must be non-negative [m]")
+            check_number("lane_margin", self.lane_margin, "non-negative", "m")
 
     def __init__(self, config=None, *, trigger=None, **params):
         super().__init__(config, trigger=trigger, **params)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from lanebench.plants.errors import ConfigError, UnknownNameError
+from lanebench.plants.errors import ConfigError, UnknownNameError, check_number
 from lanebench.plants.frames import wrap
 
 
@@ -45,9 +45,7 @@ class Periodic(Trigger):
     kind = "periodic"
 
     def __init__(self, rate_hz: float):
-        if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not math.isfinite(rate_hz) or rate_hz <= 0:
-            raise ConfigError("trigger.rate_hz", rate_hz, "must be a positive number [Hz]")
-        self.rate_hz = float(rate_hz)
+        self.rate_hz = check_number("trigger.rate_hz", rate_hz, "positive", "Hz")
 
     def reset(self, problem):
         self._every = max(1, round(1.0 / (self.rate_hz * problem.dt)))
@@ -76,8 +74,7 @@ class StateError(Trigger):
 
     def __init__(self, sigma: float = 0.05, eps: float = 0.01):
         for name, value in (("sigma", sigma), ("eps", eps)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise ConfigError(f"trigger.{name}", value, "must be a non-negative number")
+            check_number(f"trigger.{name}", value, "non-negative")
         if sigma == 0 and eps == 0:
             raise ConfigError("trigger.eps", eps, "sigma and eps cannot both be zero (Zeno)")
         self.sigma, self.eps = float(sigma), float(eps)

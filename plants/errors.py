@@ -7,6 +7,7 @@ keeps working for callers that do not know lanebench.
 from __future__ import annotations
 
 import difflib
+import math
 
 
 class LanebenchError(Exception):
@@ -37,6 +38,27 @@ class UnknownNameError(LanebenchError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return self.args[0]
+
+
+def check_number(field: str, value, sign: str = "", unit: str = "") -> float:
+    """``value`` as a float, or ConfigError naming ``field``: a finite number (bools are not numbers),
+    ``sign`` "positive" (> 0), "non-negative" (>= 0) or "" (any), ``unit`` e.g. "s" for the message."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    if ok and (sign == "positive" and value <= 0 or sign == "non-negative" and value < 0):
+        ok = False
+    if not ok:
+        raise ConfigError(field, value, f"must be a {sign + ' ' if sign else ''}finite number{f' [{unit}]' if unit else ''}")
+    return float(value)
+
+
+def check_keys(table: dict, known, prefix: str = "", owner: str = "") -> None:
+    """ConfigError for the first key of ``table`` not in ``known``, with a "did you mean" and the known keys;
+    the field is ``prefix + key`` (e.g. ``scenarios[0].limits.``), ``owner`` names whose key it is."""
+    known = list(known)
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"{prefix}{key}", table[key], f"unknown key{' of ' + owner if owner else ''}"
+                                                              f"{did_you_mean(key, known)}; known: {', '.join(known)}")
 
 
 def did_you_mean(name: str, known: list[str]) -> str:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from lanebench.plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError, check_number
 from lanebench.plants.frames import to_frame
 from lanebench.plants.references import Reference
 
@@ -30,8 +29,7 @@ class Lane:
 
     def __post_init__(self):
         r = self.half_width
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
-            raise ConfigError("lane_half_width", r, "must be a positive finite number [m]")
+        check_number("lane_half_width", r, "positive", "m")
         rmin = self.reference.min_radius()
         if r >= rmin:
             raise ConfigError("lane_half_width", r,

@@ -20,7 +20,7 @@ from typing import ClassVar
 import numpy as np
 from scipy.spatial import cKDTree
 
-from lanebench.plants.errors import ConfigError, UnknownNameError, did_you_mean
+from lanebench.plants.errors import ConfigError, UnknownNameError, check_keys, check_number
 
 _SCALAR = math
 _ARRAY = np
@@ -56,12 +56,7 @@ class Reference(abc.ABC):
 
     def __post_init__(self):
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError(f"reference.{f.name}", value, "must be a finite number")
-        for name in self.positive:
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
+            check_number(f"reference.{f.name}", getattr(self, f.name), "positive" if f.name in self.positive else "")
         for name in self.nonzero:
             if getattr(self, name) == 0:
                 raise ConfigError(f"reference.{name}", getattr(self, name), "must be non-zero")
@@ -298,9 +293,5 @@ def make_reference(kind: str, **params) -> Reference:
     if kind not in REFERENCES:
         raise UnknownNameError("reference kind", kind, list(REFERENCES))
     cls = REFERENCES[kind]
-    known = [f.name for f in fields(cls)]
-    for key in params:
-        if key not in known:
-            raise ConfigError(f"reference.{key}", params[key],
-                              f"unknown parameter of {kind}{did_you_mean(key, known)}; known: {', '.join(known)}")
+    check_keys(params, [f.name for f in fields(cls)], "reference.", kind)
     return cls(**params)

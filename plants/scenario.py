@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lanebench.plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError, check_number
 from lanebench.plants.lane import Lane
 from lanebench.plants.references import Reference, make_reference
 from lanebench.plants.unicycle import Limits, Unicycle
@@ -59,9 +59,7 @@ class Scenario:
         if min(self.noise_std) < 0:
             raise ConfigError("noise_std", list(self.noise_std), "must be non-negative")
         for name in ("dt", "horizon"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                raise ConfigError(name, value, "must be a positive finite number [s]")
+            check_number(name, getattr(self, name), "positive", "s")
         steps = self.horizon / self.dt
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ConfigError("horizon", self.horizon, f"must be a whole multiple of dt = {self.dt}")

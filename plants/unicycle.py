@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lanebench.plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError, check_number
 
 
 @dataclass(frozen=True)
@@ -21,9 +21,7 @@ class Limits:
 
     def __post_init__(self):
         for name in ("v_min", "v_max", "w_min", "w_max"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-                raise ConfigError(f"limits.{name}", value, "must be a finite number")
+            check_number(f"limits.{name}", getattr(self, name))
         if not self.v_min < self.v_max:
             raise ConfigError("limits.v_min", self.v_min, f"must be below v_max = {self.v_max}")
         if not self.w_min < self.w_max:

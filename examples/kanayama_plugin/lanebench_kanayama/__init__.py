@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 
 from lanebench.controllers import Controller
-from lanebench.plants import ConfigError
+from lanebench.plants.errors import check_number
 from lanebench.plants.frames import to_frame, wrap
 
 
@@ -25,8 +25,7 @@ class Kanayama(Controller):
 
         def __post_init__(self):
             for field in ("k_x", "k_y", "k_th"):
-                if getattr(self, field) <= 0:
-                    raise ConfigError(field, getattr(self, field), "must be positive")
+                check_number(field, getattr(self, field), "positive")
 
     def update(self, t, x):
         xd, yd, thd = self.problem.reference.state(t)
