@@ -1,8 +1,11 @@
 """The closed loop: one controller on one scenario, fixed step, RK4, zero-order hold.
 
-Rules (the same for every controller): the controller is sampled at k = 0 and at every
-step where ``due()`` is true; the held input is clipped to the actuator box, the
-scenario's input disturbance is added, and the plant takes one RK4 step of dt.
+Rules (the same for every controller, and the conformance kit's closed loop): the
+controller sees the measured state (true state plus the scenario's noise) and is sampled at
+k = 0 and at every step where ``due()`` is true; an input must be two numbers (v, w); the
+held input is clipped to the actuator box, the scenario's input disturbance is added, the
+plant takes one RK4 step of dt, and ``advance(t, measured state at t, clipped input, dt)``
+is called with the state the step started from.
 ``update()`` (inside ``sample``) and ``due()`` are timed separately with perf_counter.
 A controller that raises ends the run with status ``error``, one that returns a
 non-finite input with ``diverged``; both keep the trace up to that step and the
@@ -92,6 +95,9 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 t0 = perf_counter()
                 u = sample(t, meas)
                 upd_dt.append(perf_counter() - t0)
+                if not (len(u) == 2 if type(u) is tuple else np.shape(u) == (2,)):
+                    raise ValueError(f"update() returned {u!r} of shape {np.shape(u)} at t = {t:.6g} s; "
+                                     "expected (v, w)")
                 v, w = float(u[0]), float(u[1])
                 if not (math.isfinite(v) and math.isfinite(w)):
                     status, message = "diverged", f"non-finite input u = ({v}, {w}) at t = {t:.6g} s (step {k})"

@@ -51,12 +51,11 @@ class Controller(abc.ABC):
 
     Subclasses set ``name`` (registry key, snake_case) and ``Config`` (a frozen
     dataclass; required fields have no default) and implement ``update``.
-    ``default_trigger`` is the trigger spec used when none is configured.
+    ``default_trigger()`` gives the trigger spec used when none is configured (it may read the config).
     """
 
     name: ClassVar[str]
     Config: ClassVar[type] = NoConfig
-    default_trigger: ClassVar[dict] = {"kind": "every_step"}
 
     def __init__(self, config=None, *, trigger: dict | Trigger | None = None, **params):
         if config is not None and params:
@@ -66,7 +65,11 @@ class Controller(abc.ABC):
         elif not isinstance(config, self.Config):
             raise ConfigError("config", config, f"must be a {self.Config.__name__}")
         self.config = config
-        self.trigger = make_trigger(trigger if trigger is not None else dict(self.default_trigger))
+        self.trigger = make_trigger(trigger if trigger is not None else self.default_trigger())
+
+    def default_trigger(self) -> dict:
+        """The trigger spec when none is configured (``self.config`` is set): every step by default."""
+        return {"kind": "every_step"}
 
     def resolved(self) -> dict:
         """Everything that defines this controller: name, config and trigger, as plain data."""
@@ -79,10 +82,12 @@ class Controller(abc.ABC):
         self.trigger.reset(problem)
 
     @abc.abstractmethod
-    def update(self, t: float, x) -> np.ndarray:
-        """One control update: the commanded input (v [m/s], w [rad/s]) at time t [s]."""
+    def update(self, t: float, x) -> tuple[float, float]:
+        """One control update: the commanded input (v [m/s], w [rad/s]) at time t [s].
 
-    def sample(self, t: float, x):
+        Built-ins return a tuple of two floats; the engine accepts any length-2 sequence of numbers."""
+
+    def sample(self, t: float, x) -> tuple[float, float]:
         """Run ``update`` and tell the trigger; what the engine calls at each sample."""
         u = self.update(t, x)
         self.trigger.sampled(t, x)

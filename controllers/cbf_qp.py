@@ -347,7 +347,7 @@ class CBFQP(Controller):
         u = self._nominal.sample(t, x)
         return self.filter_input(t, x, (float(u[0]), float(u[1])))
 
-    def filter_input(self, t: float, x, u_nom) -> np.ndarray:
+    def filter_input(self, t: float, x, u_nom) -> tuple[float, float]:
         """The filtered input (v [m/s], w [rad/s]) for the nominal input u_nom at time t [s], state x."""
         counts = self._counts
         counts["solves"] += 1
@@ -380,9 +380,9 @@ class CBFQP(Controller):
         if abs(v - vc) + abs(w - wc) > 1e-9:
             counts["modified"] += 1
         self._prev = (v, w)
-        return np.array([v, w])
+        return v, w
 
-    def _fallback(self, u_nom, cause: str, message: str) -> np.ndarray:
+    def _fallback(self, u_nom, cause: str, message: str) -> tuple[float, float]:
         self._counts[cause] += 1
         kind = self.config.fallback
         if kind == "previous" and self._prev is not None:
@@ -397,7 +397,7 @@ class CBFQP(Controller):
             self._warned.add(cause)
             warnings.warn(f"cbf_qp: {message}; applied fallback {kind!r} (counted in diagnostics, "
                           "further warnings of this kind suppressed for this run)", RuntimeWarning, stacklevel=2)
-        return np.array(u, dtype=float)
+        return float(u[0]), float(u[1])
 
     def advance(self, t, x, u_applied, dt):
         self._nominal.advance(t, x, u_applied, dt)

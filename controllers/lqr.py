@@ -121,4 +121,4 @@ class LQR(Controller):
         v_d, w_d = ref.feedforward(t)
         e1, e2, e3 = frame_error(x, ref.state(t))
         k = self.gain(t)
-        return np.array([v_d - (k[0] * e1 + k[1] * e2 + k[2] * e3), w_d - (k[3] * e1 + k[4] * e2 + k[5] * e3)])
+        return v_d - (k[0] * e1 + k[1] * e2 + k[2] * e3), w_d - (k[3] * e1 + k[4] * e2 + k[5] * e3)

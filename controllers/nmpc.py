@@ -57,7 +57,6 @@ import numpy as np
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedule
 from lanebench.controllers.registry import register
-from lanebench.controllers.triggers import make_trigger
 from lanebench.plants.errors import ConfigError, check_number
 from lanebench.plants.frames import to_frame
 
@@ -277,10 +276,9 @@ class NMPC(Controller):
                 raise ConfigError("hessian", self.hessian, "fatrop takes the exact Hessian only")
             check_number("lane_margin", self.lane_margin, "non-negative", "m")
 
-    def __init__(self, config=None, *, trigger=None, **params):
-        super().__init__(config, trigger=trigger, **params)
-        if trigger is None:
-            self.trigger = make_trigger({"kind": "periodic", "rate_hz": 1.0 / self.config.delta})
+    def default_trigger(self) -> dict:
+        """Periodic at the shooting interval: one solve per 1 / delta [Hz]."""
+        return {"kind": "periodic", "rate_hz": 1.0 / self.config.delta}
 
     def reset(self, problem: Problem, *, seed: int) -> None:
         super().reset(problem, seed=seed)
@@ -400,18 +398,18 @@ class NMPC(Controller):
         self._status[status] += 1
         if plan is not None:
             self._plan = (t, plan)
-            return plan[0]
+            return tuple(plan[0].tolist())
         c["failures"] += 1
         self._warm = None
         if self._plan is not None:
             j = int((t - self._plan[0]) / self.config.delta + 1e-9)
             if j < self.config.N:
                 c["plan_steps"] += 1
-                return self._plan[1][j]
+                return tuple(self._plan[1][j].tolist())
         c["fallbacks"] += 1
         if self.config.fallback == "brake":
-            return np.array(self._brake)
-        return np.array(self.problem.reference.feedforward(t))
+            return self._brake
+        return self.problem.reference.feedforward(t)
 
     def diagnostics(self) -> dict[str, float]:
         c = self._counts

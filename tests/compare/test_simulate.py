@@ -95,3 +95,68 @@ def test_measurement_noise_reaches_the_controller_not_the_metrics_and_is_seeded(
     assert np.all(err[:, 2] == 0)
     noiseless = simulate(Constant(), scenario(), seed=4)
     np.testing.assert_allclose(ta.x, noiseless.x)  # constant input: noise cannot change the true path
+
+
+class Recorder(Controller):
+    """Logs every hook call the engine makes, with its arguments; periodic every 3 steps."""
+
+    name = "recorder"
+
+    @dataclass(frozen=True)
+    class Config:
+        v: float = 4.0  # above the box's 3.0: the clipped value must reach advance()
+        w: float = 0.5
+
+    def default_trigger(self):
+        return {"kind": "periodic", "rate_hz": 1.0 / (3 * 0.01)}
+
+    def reset(self, problem, *, seed):
+        super().reset(problem, seed=seed)
+        self.calls = [("reset", seed)]
+
+    def due(self, t, x, u_held):
+        self.calls.append(("due", t, x, tuple(u_held)))
+        return super().due(t, x, u_held)
+
+    def update(self, t, x):
+        self.calls.append(("update", t, x))
+        return (self.config.v, self.config.w)
+
+    def advance(self, t, x, u_applied, dt):
+        self.calls.append(("advance", t, x, tuple(u_applied), dt))
+
+
+def test_engine_hook_calls_match_a_hand_built_loop_and_the_conformance_kit():
+    from lanebench.compare import testing
+
+    sc = scenario(horizon=0.1, dt=0.01)
+    engine = Recorder()
+    simulate(engine, sc, seed=5)
+    # the rules written out by hand: update at k = 0, due() from k = 1, advance with the pre-step state
+    expected, x, held = [("reset", 5)], sc.x0, None
+    for k in range(sc.steps):
+        t = k * sc.dt
+        if k:
+            expected.append(("due", t, x, held))
+        if k % 3 == 0:
+            expected.append(("update", t, x))
+            held = (4.0, 0.5)
+        expected.append(("advance", t, x, (3.0, 0.5), sc.dt))
+        x = sc.model.step(*x, 3.0, 0.5, sc.dt)
+    assert engine.calls == expected
+
+    kit = Recorder()
+    testing.check_controller(Recorder)  # the kit's loop accepts it
+    testing._closed_loop(kit, seed=3)
+    direct = Recorder()
+    simulate(direct, testing.kit_scenario(), seed=3)
+    assert kit.calls == direct.calls and len(kit.calls) > 500
+
+
+def test_an_input_of_the_wrong_shape_is_an_error_status():
+    class Three(Constant):
+        def update(self, t, x):
+            return np.array([1.0, 0.5, 0.0])
+
+    tr = simulate(Three(), scenario(horizon=0.01), seed=0)
+    assert tr.status == "error" and "shape (3,)" in tr.message and tr.steps == 0

@@ -3,7 +3,7 @@
 import pytest
 
 from lanebench import controllers
-from lanebench.controllers.testing import ConformanceError, check_controller
+from lanebench.compare.testing import ConformanceError, check_controller
 
 NAMES = sorted(controllers.available())
 

@@ -2,18 +2,20 @@
 
 ``check_controller(cls)`` raises ``ConformanceError`` (an AssertionError) naming the failed
 check; the test suite runs it over every registered controller, and plugin authors can
-call it in their own tests.
+call it in their own tests. Its closed loop is the engine itself (``compare.simulate``), so a
+controller is checked under exactly the rules it will run under; that is why the kit lives in
+``compare`` and not in ``controllers`` (which may not import ``compare``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import re
 
 import numpy as np
 
-from lanebench.controllers.base import Controller, Problem
+from lanebench.compare.simulate import Trace, simulate
+from lanebench.controllers.base import Controller
 from lanebench.plants import Ellipse, Limits, Scenario
 from lanebench.plants.errors import ConfigError, LanebenchError
 
@@ -22,40 +24,28 @@ class ConformanceError(LanebenchError, AssertionError):
     """A controller broke the Controller contract."""
 
 
-def _problem() -> tuple[Problem, tuple[float, float, float]]:
-    scenario = Scenario(reference=Ellipse(), lane_half_width=0.2, x0=(1.25, 0.05, 1.5), horizon=0.5, dt=1e-3,
-                        limits=Limits.symmetric(6.04, 6.04))
-    return Problem.from_scenario(scenario), scenario.x0
+def kit_scenario() -> Scenario:
+    """The kit's closed loop: 0.5 s on the paper's ellipse at dt = 1 ms, starting off the reference."""
+    return Scenario(reference=Ellipse(), lane_half_width=0.2, x0=(1.25, 0.05, 1.5), horizon=0.5, dt=1e-3,
+                    limits=Limits.symmetric(6.04, 6.04))
 
 
-def _closed_loop(ctrl: Controller, problem: Problem, x0, seed: int, steps: int = 500) -> np.ndarray:
-    """A bare closed loop (no compare engine): the commanded inputs at every step."""
-    ctrl.reset(problem, seed=seed)
-    x, u = tuple(x0), None
-    out = []
-    for k in range(steps):
-        t = k * problem.dt
-        if k == 0 or ctrl.due(t, x, u):
-            u = ctrl.sample(t, x)
-            if np.shape(u) != (2,):
-                raise ConformanceError(f"{ctrl.name}: update() returned shape {np.shape(u)}, expected (2,)")
-            u = (float(u[0]), float(u[1]))
-            if not all(math.isfinite(c) for c in u):
-                raise ConformanceError(f"{ctrl.name}: update() returned a non-finite input {u} at t = {t}")
-        v, w = problem.limits.clip(*u)
-        x = problem.model.step(*x, v, w, problem.dt)
-        ctrl.advance(t, x, (v, w), problem.dt)
-        out.append(u)
-    return np.array(out)
+def _closed_loop(ctrl: Controller, seed: int) -> Trace:
+    """One run of the engine on ``kit_scenario()``; any status but ok is a ConformanceError."""
+    trace = simulate(ctrl, kit_scenario(), seed=seed)
+    if trace.status != "ok":
+        last = trace.message.strip().splitlines()[-1] if trace.message.strip() else ""
+        raise ConformanceError(f"{ctrl.name}: the closed loop ended with status {trace.status!r}: {last}")
+    return trace
 
 
 def check_controller(cls: type, params: dict | None = None) -> None:
     """Check ``cls`` (configured with ``params``) against the Controller contract.
 
     Name is snake_case; Config is a frozen dataclass; unknown keys raise ConfigError; the
-    config round-trips through ``resolved()``; inputs have shape (2,) and are finite over a
-    short closed loop on the paper's ellipse; the same seed gives the same inputs;
-    diagnostics() returns numbers.
+    config round-trips through ``resolved()``; a short closed loop of the engine on the paper's
+    ellipse ends with status ok (inputs of shape (2,), finite, nothing raised); the same seed
+    gives the same inputs; diagnostics() returns numbers.
     """
     params = dict(params or {})
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
@@ -77,10 +67,9 @@ def check_controller(cls: type, params: dict | None = None) -> None:
     if again.config != ctrl.config or again.resolved() != spec:
         raise ConformanceError(f"{cls.name}: config does not round-trip through resolved(): {spec}")
 
-    problem, x0 = _problem()
-    first = _closed_loop(ctrl, problem, x0, seed=3)
-    second = _closed_loop(cls(**params), problem, x0, seed=3)
-    if not np.array_equal(first, second):
+    first = _closed_loop(ctrl, seed=3)
+    second = _closed_loop(cls(**params), seed=3)
+    if not np.array_equal(first.u_cmd, second.u_cmd):
         raise ConformanceError(f"{cls.name}: two runs with the same seed gave different inputs")
     diag = ctrl.diagnostics()
     if not isinstance(diag, dict) or not all(isinstance(v, (int, float)) for v in diag.values()):
