@@ -24,8 +24,7 @@ import platform
 import time
 import warnings
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
+import lanebench  # noqa: E402,F401  (before numpy: one BLAS thread)
 import numpy as np  # noqa: E402
 import osqp  # noqa: E402
 import qpsolvers  # noqa: E402

@@ -14,8 +14,6 @@ import statistics
 import time
 from datetime import datetime, timezone
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 from lanebench import controllers  # noqa: E402
 from lanebench.compare.simulate import simulate  # noqa: E402
 from lanebench.compare.suite import load_suite  # noqa: E402

@@ -11,12 +11,9 @@ Finally one 20 s closed-loop run per lane setting is timed end to end.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
+import lanebench  # noqa: F401  (first: one BLAS thread before numpy loads)
 import argparse  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 from datetime import datetime, timezone  # noqa: E402
 from time import perf_counter  # noqa: E402

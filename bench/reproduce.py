@@ -267,7 +267,6 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=None)
     ap.add_argument("--fresh", action="store_true", help="rerun every run instead of resuming (after a code change)")
     args = ap.parse_args()
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     paper_dir, abl_dir = args.out / "paper", args.out / "ablations"
     run_suite(load_suite("paper", seeds=SEEDS), paper_dir, jobs=args.jobs, only=PAPER_ROWS, fresh=args.fresh)
     run_suite(load_suite("paper-ablations"), abl_dir, jobs=args.jobs, fresh=args.fresh)

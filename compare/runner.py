@@ -19,6 +19,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable
 
+import lanebench
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.simulate import simulate
@@ -60,7 +61,6 @@ def execute(spec: RunSpec, out: Path | None = None) -> dict:
     return record
 
 
-SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 DASK_CONNECT_TIMEOUT = "10s"  # to reach a remote scheduler
 DASK_INSTALL_HINT = 'dask is not installed: pip install "lanebench[dask]" (or pip install "dask[distributed]")'
 
@@ -75,8 +75,8 @@ def _single_threaded_children():
 
     Set in this process's environment while workers start, since BLAS reads it at import.
     """
-    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-    os.environ.update(SINGLE_THREAD_ENV)
+    saved = {k: os.environ.get(k) for k in lanebench.SINGLE_THREAD_ENV}
+    os.environ.update(lanebench.SINGLE_THREAD_ENV)
     try:
         yield
     finally:
@@ -141,7 +141,6 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     if dask is not None:
         _run_dask(todo, out, dask, jobs, finished)
     elif todo and workers == 1:
-        import lanebench
         if not lanebench.BLAS_SINGLE_THREADED:
             warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
                           "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
@@ -163,7 +162,6 @@ def _pool_context():
     with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
     about 2 s each). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
     get one BLAS thread from the environment."""
-    import lanebench
     if ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
             and lanebench.BLAS_SINGLE_THREADED):  # forked workers inherit the parent's BLAS threads
         return multiprocessing.get_context("fork")
