@@ -58,7 +58,7 @@ from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedule
 from lanebench.controllers.registry import register
 from lanebench.plants.errors import ConfigError, check_number
-from lanebench.plants.frames import to_frame
+from lanebench.plants.frames import nearest_turn, to_frame
 
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # P_N entries in the parameter vector
 
@@ -329,8 +329,8 @@ class NMPC(Controller):
         pos, tan = ref.path_frames(times)
         heading = np.arctan2(tan[:, 1], tan[:, 0])
         turn = np.diff(heading)
-        heading[1:] = heading[0] + np.cumsum(turn - 2.0 * math.pi * np.round(turn / (2.0 * math.pi)))
-        heading += 2.0 * math.pi * round((x[2] - heading[0]) / (2.0 * math.pi))
+        heading[1:] = heading[0] + np.cumsum(turn + nearest_turn(turn, 0.0))
+        heading += nearest_turn(heading[0], x[2])
         p[0:3] = x
         zeta = p[3:6 + 3 * N].reshape(N + 1, 3)
         zeta[:, :2], zeta[:, 2] = pos, heading

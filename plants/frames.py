@@ -1,7 +1,7 @@
 """Angles and the reference frame: the one wrap convention and the one frame rotation.
 
 ``wrap`` maps an angle difference [rad] to [-pi, pi] by the IEEE remainder (exact, no rounding);
-``to_frame`` rotates a world-frame offset into a frame of heading theta. Both take the
+``nearest_turn`` moves an angle onto the 2 pi branch of another (unwrapped headings); ``to_frame`` rotates a world-frame offset into a frame of heading theta. Both take the
 namespace's numbers as they are: Python floats, numpy arrays or CasADi expressions.
 """
 
@@ -23,6 +23,13 @@ def wrap_array(angles) -> np.ndarray:
     """``wrap`` elementwise on an array of angles [rad] (the same exact remainder, bit for bit)."""
     a = np.asarray(angles, dtype=float)
     return np.fromiter(map(math.remainder, a.ravel().tolist(), [TAU] * a.size), float, a.size).reshape(a.shape)
+
+
+def nearest_turn(angle, near):
+    """2 pi k [rad], k the whole number of turns that puts ``angle + 2 pi k`` within pi of ``near``: the
+    branch convention of unwrapped headings; floats or numpy arrays (half-to-even rounding on both)."""
+    k = (near - angle) / TAU
+    return TAU * (np.round(k) if isinstance(k, np.ndarray) else round(k))
 
 
 def to_frame(dx, dy, c, s):

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lanebench.plants.errors import ConfigError, UnknownNameError, check_keys, check_number
+from lanebench.plants.frames import TAU, nearest_turn
 
 _SCALAR = math
 _ARRAY = np
@@ -48,7 +49,7 @@ class Reference(abc.ABC):
     @property
     def period(self) -> float:
         """Period [s] of the curve (closed) or of its heading (open); 2 pi / |omega| by default."""
-        return 2.0 * math.pi / abs(self.omega)
+        return TAU / abs(self.omega)
 
     @abc.abstractmethod
     def _curve(self, t, m):
@@ -68,7 +69,7 @@ class Reference(abc.ABC):
         heading = np.unwrap(np.arctan2(dy, dx))
         object.__setattr__(self, "_heading_table", heading.tolist())
         object.__setattr__(self, "_heading_grid", (tau, heading))
-        object.__setattr__(self, "_turns", round((heading[-1] - heading[0]) / (2 * math.pi)))
+        object.__setattr__(self, "_turns", round((heading[-1] - heading[0]) / TAU))
         grid_t = np.linspace(0.0, self.period, _GRID_POINTS + 1)[:-1]
         gx, gy, *_ = self._curve(grid_t, _ARRAY)
         object.__setattr__(self, "_grid_tree", cKDTree(np.column_stack([gx, gy])))
@@ -87,8 +88,8 @@ class Reference(abc.ABC):
         pos = phase / T * _TABLE_POINTS
         i = min(int(pos), _TABLE_POINTS - 1)
         tab = self._heading_table
-        guide = tab[i] + (pos - i) * (tab[i + 1] - tab[i]) + 2.0 * math.pi * self._turns * n
-        return raw + 2.0 * math.pi * round((guide - raw) / (2.0 * math.pi))
+        guide = tab[i] + (pos - i) * (tab[i + 1] - tab[i]) + TAU * self._turns * n
+        return raw + nearest_turn(raw, guide)
 
     # --- scalar evaluation ---------------------------------------------------------------
     def state(self, t: float) -> tuple[float, float, float]:
@@ -121,8 +122,8 @@ class Reference(abc.ABC):
         raw = np.arctan2(dy, dx)
         n, phase = np.divmod(t, self.period)
         guide = np.interp(phase, *self._heading_grid)
-        guide = guide + 2.0 * np.pi * self._turns * n
-        return np.column_stack([x, y, raw + 2.0 * np.pi * np.round((guide - raw) / (2.0 * np.pi))])
+        guide = guide + TAU * self._turns * n
+        return np.column_stack([x, y, raw + nearest_turn(raw, guide)])
 
     def feedforwards(self, t) -> np.ndarray:
         """u_ss at an array of times, shape (len(t), 2)."""
@@ -274,7 +275,7 @@ class Sine(Reference):
         return self.wavelength / self.speed
 
     def _curve(self, t, m):
-        k = 2.0 * math.pi / self.wavelength
+        k = TAU / self.wavelength
         A, V = self.amplitude, self.speed
         s, c = m.sin(k * V * t), m.cos(k * V * t)
         return V * t, A * s, V, A * k * V * c, 0.0 * t, -A * (k * V) ** 2 * s
