@@ -15,6 +15,7 @@ import numpy as np
 from lanebench.compare.simulate import Trace
 from lanebench.plants import Scenario
 from lanebench.plants.cost import actuator_penalty, barrier_penalty
+from lanebench.plants.frames import wrap_array
 
 
 
@@ -79,7 +80,7 @@ METRIC_R = np.eye(2)  # R = I2 of Table I
 def tracking_error(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     """World-frame error (x - x_d [m], y - y_d [m], wrapped theta - theta_d [rad]), shape (n, 3)."""
     e = x - x_ref
-    e[:, 2] = np.remainder(e[:, 2] + np.pi, 2 * np.pi) - np.pi
+    e[:, 2] = wrap_array(e[:, 2])
     return e
 
 
