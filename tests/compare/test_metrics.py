@@ -70,3 +70,16 @@ def test_penalties_are_infinite_outside_their_domains():
     assert actuator_penalty(np.array([[-5.0, 0.0]]), [5.0, 5.0], (2.0, 1.0))[0] == pytest.approx(2 * math.log(2) * 2 * 25)
     assert barrier_penalty(np.array([0.0, -0.1]), 0.2).tolist() == [math.inf, math.inf]
     assert barrier_penalty(np.array([0.2]), 0.2)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_metric_table_is_what_metrics_returns_and_what_the_summary_holds():
+    from lanebench.compare.metrics import METRIC, METRICS, SUMMARY_METRICS, TIMING
+    from lanebench.compare.store import ID_COLUMNS, SUMMARY_COLUMNS
+
+    m = metrics(*circle_trace(lambda t: np.full_like(t, R0)))
+    assert list(m) == [x.name for x in METRICS]
+    assert SUMMARY_COLUMNS == ID_COLUMNS + SUMMARY_METRICS and "steps" not in SUMMARY_COLUMNS
+    assert TIMING == {"compute_p50_ms", "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s"}
+    assert METRIC["time_outside"].header == "time out [s]" and METRIC["J_quad"].header == "J_quad"
+    assert {x.name for x in METRICS if x.higher_is_better} == {
+        "min_margin", "first_violation", "reduction_pct", "min_interevent", "median_interevent"}

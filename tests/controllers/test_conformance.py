@@ -35,3 +35,20 @@ def test_example_plugin_is_installed_and_found_through_its_entry_point():
     entry = controllers.available().get("kanayama")
     assert entry is not None, "install the example plugin: pip install ./examples/kanayama_plugin (see README)"
     assert entry.source == "plugin:lanebench-kanayama"
+
+
+def test_kit_rejects_an_input_of_the_wrong_shape_through_the_engine():
+    from dataclasses import dataclass
+
+    class Three(controllers.Controller):
+        name = "three"
+
+        @dataclass(frozen=True)
+        class Config:
+            pass
+
+        def update(self, t, x):
+            return (1.0, 0.0, 0.0)
+
+    with pytest.raises(ConformanceError, match="status 'error'.*expected \\(v, w\\)"):
+        check_controller(Three)

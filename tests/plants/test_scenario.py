@@ -32,3 +32,16 @@ def test_bad_scenarios_name_the_field(kw, field):
 def test_outside_start_needs_explicit_permission():
     s = make(x0=(1.6, 0.0, 0.0), allow_outside_start=True)
     assert s.lane.offset(s.x0[:2], 0.0) == pytest.approx(-0.3)
+
+
+def test_spec_round_trip_fills_defaults_and_rebuilds_an_equal_scenario():
+    spec = {"reference": {"kind": "circle", "radius": 1.5}, "lane_half_width": 0.25, "x0": [1.5, 0.0, 1.6],
+            "limits": {"v_max": 2.0, "w_max": 3.0}, "horizon": 1.0}
+    s = Scenario.from_spec(spec)
+    full = s.to_spec()
+    assert full["limits"] == {"v_min": -2.0, "v_max": 2.0, "w_min": -3.0, "w_max": 3.0}
+    assert full["reference"] == {"kind": "circle", "radius": 1.5, "omega": 0.8} and full["dt"] == 1e-3
+    assert Scenario.from_spec(full) == s and Scenario.from_spec(full).to_spec() == full
+    with pytest.raises(ConfigError) as info:
+        Scenario.from_spec({**spec, "limits": {"v_max": 2.0}})
+    assert info.value.field == "limits.w_max"
