@@ -13,22 +13,17 @@ def test_every_registered_controller_conforms(name):
     check_controller(controllers.get(name))
 
 
+def _controller(name: str, update) -> type:
+    """A parameterless Controller subclass whose update is ``update(self, t, x)``."""
+    return type(name.title(), (controllers.Controller,), {"name": name, "update": update})
+
+
 def test_kit_catches_a_controller_that_ignores_its_seed():
     import numpy as np
-    from dataclasses import dataclass
 
-    class Noisy(controllers.Controller):
-        name = "noisy"
-
-        @dataclass(frozen=True)
-        class Config:
-            pass
-
-        def update(self, t, x):
-            return np.random.default_rng().normal(size=2)  # not self.rng: not reproducible
-
+    noisy = _controller("noisy", lambda self, t, x: np.random.default_rng().normal(size=2))  # not self.rng
     with pytest.raises(ConformanceError, match="same seed"):
-        check_controller(Noisy)
+        check_controller(noisy)
 
 
 def test_example_plugin_is_installed_and_found_through_its_entry_point():
@@ -38,17 +33,5 @@ def test_example_plugin_is_installed_and_found_through_its_entry_point():
 
 
 def test_kit_rejects_an_input_of_the_wrong_shape_through_the_engine():
-    from dataclasses import dataclass
-
-    class Three(controllers.Controller):
-        name = "three"
-
-        @dataclass(frozen=True)
-        class Config:
-            pass
-
-        def update(self, t, x):
-            return (1.0, 0.0, 0.0)
-
     with pytest.raises(ConformanceError, match="status 'error'.*expected \\(v, w\\)"):
-        check_controller(Three)
+        check_controller(_controller("three", lambda self, t, x: (1.0, 0.0, 0.0)))
