@@ -88,8 +88,7 @@ def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:
     """Every metric of the result contract for one trace; NaN where a metric has no value."""
     dt, N, r_hw = scenario.dt, trace.steps, scenario.lane_half_width
     out: dict[str, float] = {"steps": N, "horizon_done": N * dt}
-    d = scenario.lane.offsets(trace.x, trace.t, "geometric")
-    h = r_hw - np.abs(d)
+    h = scenario.lane.margins(trace.x)
     outside = h[:N] < 0
     first = np.flatnonzero(h < 0)
     out.update(

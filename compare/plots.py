@@ -169,8 +169,7 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
         grid, rows = curves[key]
         tr = load_trace(out, row.run_id)
         k = np.minimum(np.round(grid / scenario.dt).astype(int), len(tr["t"]) - 1)
-        d = scenario.lane.offsets(tr["x"][k], tr["t"][k], "geometric")
-        margin = scenario.lane_half_width - np.abs(d)
+        margin = scenario.lane.margins(tr["x"][k])
         margin[grid > tr["t"][-1] + 0.5 * scenario.dt] = np.nan
         rows.append(margin)
     return {key: (grid, np.array(rows)) for key, (grid, rows) in curves.items()}

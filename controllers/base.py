@@ -18,7 +18,7 @@ from lanebench.plants.errors import ConfigError
 class Problem:
     """What a controller may know: the model, reference, lane, step and limits; never the simulator.
 
-    dt: simulation step [s]; horizon: run length [s]; mismatch_bound: ubar of eq. 14.
+    dt: simulation step [s]; horizon: run length [s]; mismatch_bound: ubar of eq. 14; steps: N = horizon / dt.
     """
 
     model: Unicycle
@@ -28,11 +28,12 @@ class Problem:
     horizon: float
     limits: Limits
     mismatch_bound: tuple[float, float]
+    steps: int
 
     @classmethod
     def from_scenario(cls, scenario) -> "Problem":
         return cls(scenario.model, scenario.reference, scenario.lane, scenario.dt, scenario.horizon,
-                   scenario.limits, tuple(float(u) for u in scenario.mismatch_bound()))
+                   scenario.limits, tuple(float(u) for u in scenario.mismatch_bound()), scenario.steps)
 
 
 @dataclass(frozen=True)

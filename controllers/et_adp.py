@@ -182,8 +182,7 @@ class EtADP(Controller):
         ref = problem.reference
         self._reference = ref
         self._dt = problem.dt
-        n = int(round(problem.horizon / problem.dt))
-        t = np.arange(n + 1) * problem.dt
+        t = np.arange(problem.steps + 1) * problem.dt
         S, U = ref.states(t), ref.feedforwards(t)
         self._table = list(zip(S[:, 0].tolist(), S[:, 1].tolist(), S[:, 2].tolist(), np.cos(S[:, 2]).tolist(),
                                np.sin(S[:, 2]).tolist(), U[:, 0].tolist(), U[:, 1].tolist()))

@@ -40,6 +40,10 @@ class Lane:
         """Signed offset [m] of the point p = (x, y) at time t [s] (t is used in paper mode)."""
         return float(self.offsets(np.asarray(p, dtype=float)[None, :2], np.array([t]), mode)[0])
 
+    def margins(self, P: np.ndarray) -> np.ndarray:
+        """Lateral margins h = r_hw - |d| [m] of points P (n, >=2) on the geometric lane; negative outside."""
+        return self.half_width - np.abs(self.offsets(P, np.zeros(len(P)), "geometric"))
+
     def offsets(self, P: np.ndarray, t: np.ndarray, mode: str = "geometric") -> np.ndarray:
         """Signed offsets [m] of points P (n, >=2) at times t (n,)."""
         P = np.asarray(P, dtype=float)[:, :2]
