@@ -30,8 +30,7 @@ from lanebench.compare.cli import main as lanebench
 from lanebench.compare.runner import run_suite
 from lanebench.compare.store import read_runs
 from lanebench.compare.suite import load_suite
-from lanebench.plants import Scenario
-from lanebench.plants.cost import schedule
+from lanebench.plants import Scenario, cost
 
 SEEDS = 10
 PAPER_ROWS = ("et_adp", "et_adp_cbf", "adp_periodic")
@@ -202,7 +201,7 @@ def initial_barrier() -> tuple[float, float]:
     ctrl = controllers.make("et_adp")
     ctrl.reset(Problem.from_scenario(scenario), seed=0)
     h = ctrl._observe(0.0, tuple(scenario.x0))[12]
-    return h, ctrl.config.k_p * schedule(h, scenario.lane_half_width)[0] / h
+    return h, ctrl.config.k_p * cost.schedule(h, scenario.lane_half_width)[0] / h
 
 
 def where(p: pd.DataFrame, cid: str, value: float) -> str:
@@ -308,7 +307,7 @@ Python {platform.python_version()}). Do not edit by hand: rerun the command. Raw
 
 Setting: the paper's Sec. V and Table I (ellipse r1 = 1.3 m, r2 = 1 m, omega = 0.8 rad/s, r_hw = 0.2 m,
 x0 = (1.1, 0.2, 0), 20 s at dt = 1 ms, alpha_1 = 0.004, alpha_2 = 0.08, alpha = 5, gamma = 0.001,
-ubar = (5, 5), Q = I, R = I, l_N = 23, k_p = 3.5, c = 1, weights U[0, 1] from the run's seed, probing for
+ubar = (5, 5), Q = I, R = I, l_N = 23, k_p = {cost.K_P:g}, c = {cost.C:g}, weights U[0, 1] from the run's seed, probing for
 10 s). Choices the paper leaves open are the defaults of `et_adp` (see its docstring and the README
 section); the ablation table varies each of them. "Updates" for the paper rows are feedback events
 (eq. 36 firings, the `events` diagnostic; equal to the actuator updates of the trace for these rows).

@@ -13,7 +13,7 @@ import pandas as pd
 
 from lanebench.compare.metrics import METRIC, SUMMARY_METRICS
 from lanebench.compare.store import summary_path
-from lanebench.plants.errors import LanebenchError
+from lanebench.plants.errors import LanebenchError, UnknownNameError
 
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
                    "updates", "reduction_pct", "compute_p50_ms", "compute_total_s")
@@ -34,10 +34,10 @@ def numeric(col: pd.Series) -> np.ndarray:
 
 
 def check_metrics(summary: pd.DataFrame, metrics) -> None:
-    """Raise LanebenchError naming the first metric that is not a summary column."""
+    """Raise UnknownNameError (a LanebenchError) naming the first metric that is not a summary column."""
     unknown = [m for m in metrics if m not in summary.columns]
     if unknown:
-        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(SUMMARY_METRICS)}")
+        raise UnknownNameError("metric", unknown[0], list(SUMMARY_METRICS))
 
 
 def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
