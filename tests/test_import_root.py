@@ -31,3 +31,24 @@ def test_user_packages_in_the_working_directory_do_not_shadow_lanebench(tmp_path
     records = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
     assert [r["status"] for r in records] == ["ok"]
     assert records[0]["controller_id"] == "lqr_20hz"
+
+
+def test_data_flows_one_way_plants_controllers_compare():
+    """plants imports nothing else of lanebench, controllers nothing of compare (so the kit lives in compare)."""
+    import ast
+    from pathlib import Path
+
+    import lanebench.controllers
+    import lanebench.plants
+
+    forbidden = {lanebench.plants: ("lanebench.controllers", "lanebench.compare"),
+                 lanebench.controllers: ("lanebench.compare",)}
+    for package, banned in forbidden.items():
+        files = list(Path(package.__file__).parent.glob("*.py"))
+        assert len(files) > 3
+        for path in files:
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                         else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+                bad = [n for n in names if n.startswith(banned)]
+                assert not bad, f"{path.name} imports {bad[0]}"
