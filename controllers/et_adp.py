@@ -43,6 +43,7 @@ from lanebench.plants.cost import actuator_cost, bounded_barrier, schedule
 from lanebench.plants.errors import ConfigError, check_number
 from lanebench.plants.frames import to_frame, wrap
 
+
 def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
     """Exponents (p, q, r) of a^p b^q c^r with p + q + r = degree, in descending lexicographic order."""
     return [(p, q, degree - p - q) for p in range(degree, -1, -1) for q in range(degree - p, -1, -1)]
@@ -242,7 +243,7 @@ class EtADP(Controller):
         cth, sth = math.cos(x[2]), math.sin(x[2])
         if self._frame:
             a, b = to_frame(dx, dy, cd, sd)
-            gva, gvb = cth * cd + sth * sd, sth * cd - cth * sd   # G'(z) maps (d/da, d/db) to v
+            gva, gvb = to_frame(cth, sth, cd, sd)                 # G'(z) maps (d/da, d/db) to v
         else:
             a, b = dx, dy
             gva, gvb = cth, sth
