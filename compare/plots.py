@@ -27,7 +27,7 @@ import pandas as pd  # noqa: E402
 
 from lanebench.compare.metrics import METRIC  # noqa: E402
 from lanebench.compare.tables import numeric  # noqa: E402
-from lanebench.compare.store import load_trace, run_ids, run_path, trace_path  # noqa: E402
+from lanebench.compare.store import load_trace, run_ids, run_path, trace_path, traces_dir  # noqa: E402
 from lanebench.plants import Scenario  # noqa: E402
 from lanebench.plants.errors import LanebenchError  # noqa: E402
 
@@ -46,8 +46,7 @@ def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
         raise LanebenchError(f"--run: no run {run_id!r} in {out}{hint}")
     record = json.loads(path.read_text())
     if not trace_path(out, run_id).is_file():
-        raise LanebenchError(f"run {run_id} has no trace in {trace_path(out, run_id).parent} "
-                             f"(status {record.get('status')})")
+        raise LanebenchError(f"run {run_id} has no trace in {traces_dir(out)} (status {record.get('status')})")
     return record, load_trace(out, run_id)
 
 

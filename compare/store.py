@@ -32,14 +32,24 @@ ID_COLUMNS = ("run_id", "suite", "scenario", "controller", "seed", "status")
 SUMMARY_COLUMNS = ID_COLUMNS + SUMMARY_METRICS  # then one column per metric of compare.metrics.METRICS
 
 
+def runs_dir(out: Path) -> Path:
+    """DIR/runs: one JSON record per finished run."""
+    return Path(out) / "runs"
+
+
+def traces_dir(out: Path) -> Path:
+    """DIR/traces: one NPZ of arrays per run."""
+    return Path(out) / "traces"
+
+
 def run_path(out: Path, run_id: str) -> Path:
     """DIR/runs/<run_id>.json: the record that marks a run finished."""
-    return Path(out) / "runs" / f"{run_id}.json"
+    return runs_dir(out) / f"{run_id}.json"
 
 
 def trace_path(out: Path, run_id: str) -> Path:
     """DIR/traces/<run_id>.npz: the run's arrays."""
-    return Path(out) / "traces" / f"{run_id}.npz"
+    return traces_dir(out) / f"{run_id}.npz"
 
 
 def summary_path(out: Path) -> Path:
@@ -86,7 +96,7 @@ def write_run(out: Path, record: dict, trace=None) -> None:
 def read_runs(out: Path) -> list[dict]:
     """Every readable run record in DIR/runs; unreadable ones are skipped with a warning."""
     records = []
-    for path in sorted(run_path(out, "*").parent.glob("*.json")):
+    for path in sorted(runs_dir(out).glob("*.json")):
         try:
             records.append(json.loads(path.read_text()))
         except (OSError, json.JSONDecodeError) as exc:
@@ -128,19 +138,19 @@ def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:
 
 def run_ids(out: Path) -> list[str]:
     """The ids of the run records in DIR, sorted."""
-    return sorted(p.stem for p in run_path(out, "*").parent.glob("*.json"))
+    return sorted(p.stem for p in runs_dir(out).glob("*.json"))
 
 
 def remove_stale_temporaries(out: Path) -> None:
     """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
-    for folder in (run_path(out, "*").parent, trace_path(out, "*").parent):
+    for folder in (runs_dir(out), traces_dir(out)):
         for tmp in folder.glob(".*.tmp"):
             tmp.unlink(missing_ok=True)
 
 
-def forget(out: Path, run_ids_: Iterable[str]) -> None:
+def forget(out: Path, ids: Iterable[str]) -> None:
     """Delete the record and trace of each run id (a fresh rerun)."""
-    for rid in run_ids_:
+    for rid in ids:
         run_path(out, rid).unlink(missing_ok=True)
         trace_path(out, rid).unlink(missing_ok=True)
 
