@@ -2,7 +2,8 @@
 
 Integrals use the rectangle rule on the N steps: the state at each step's start and the
 input held over it, times dt. Lane safety is judged on the geometric lane (true closest
-path point), whatever lane a controller itself uses.
+path point), whatever lane a controller itself uses. ``METRICS`` is the one table of what each
+metric is (label, unit, direction, timing); the store, tables, stats, report and plots read it.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from lanebench.compare.simulate import Trace
 from lanebench.plants import Scenario
 from lanebench.plants.cost import actuator_penalty, barrier_penalty
 from lanebench.plants.frames import wrap_array
-
 
 
 @dataclass(frozen=True)
