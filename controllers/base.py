@@ -9,7 +9,7 @@ from typing import ClassVar
 import numpy as np
 
 from lanebench.controllers.config import build_config, config_dict
-from lanebench.controllers.triggers import Trigger, make_trigger
+from lanebench.controllers.triggers import EveryStep, Trigger, make_trigger
 from lanebench.plants import Lane, Limits, Reference, Unicycle
 from lanebench.plants.errors import ConfigError
 
@@ -66,15 +66,24 @@ class Controller(abc.ABC):
         elif not isinstance(config, self.Config):
             raise ConfigError("config", config, f"must be a {self.Config.__name__}")
         self.config = config
-        self.trigger = make_trigger(trigger if trigger is not None else self.default_trigger())
+        default = self.default_trigger()
+        if default is None and trigger is not None:
+            raise ConfigError("trigger", trigger, f"is not used: {self.name} decides its own updates with this config")
+        self.trigger = make_trigger(trigger if trigger is not None else default if default is not None else EveryStep())
 
-    def default_trigger(self) -> dict:
-        """The trigger spec when none is configured (``self.config`` is set): every step by default."""
+    def default_trigger(self) -> dict | None:
+        """The trigger spec when none is configured (``self.config`` is set): every step by default.
+
+        None: the controller's own ``due`` decides (a configured trigger is refused, ``resolved()`` has
+        none, and ``self.trigger`` is an every-step placeholder that is told of samples, never asked)."""
         return {"kind": "every_step"}
 
     def resolved(self) -> dict:
         """Everything that defines this controller: name, config and trigger, as plain data."""
-        return {"kind": self.name, **config_dict(self.config), "trigger": self.trigger.spec()}
+        out = {"kind": self.name, **config_dict(self.config)}
+        if self.default_trigger() is not None:
+            out["trigger"] = self.trigger.spec()
+        return out
 
     def reset(self, problem: Problem, *, seed: int) -> None:
         """Prepare a run: store the problem, build solvers, seed the RNG. Call super().reset()."""

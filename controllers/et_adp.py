@@ -163,16 +163,9 @@ class EtADP(Controller):
                 raise ConfigError("event_rule", self.event_rule,
                                   "a configured trigger needs hold_feedforward = hold_weights = true")
 
-    def __init__(self, config=None, *, trigger=None, **params):
-        super().__init__(config, trigger=trigger, **params)
-        if trigger is not None and self.config.event_rule == "eq36":
-            raise ConfigError("trigger", trigger, "is only used with event_rule = 'trigger' (eq36 is the default)")
-
-    def resolved(self) -> dict:
-        out = super().resolved()
-        if self.config.event_rule == "eq36":
-            del out["trigger"]  # eq. 36 decides; the placeholder trigger is never consulted
-        return out
+    def default_trigger(self) -> dict | None:
+        """None under event_rule = eq36 (eq. 36 decides, a trigger is refused); every step otherwise."""
+        return None if self.config.event_rule == "eq36" else super().default_trigger()
 
     # --- run set-up ---------------------------------------------------------------------------
     def reset(self, problem: Problem, *, seed: int) -> None:

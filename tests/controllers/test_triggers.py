@@ -51,3 +51,29 @@ def test_make_trigger_rejects_bad_specs():
         make_trigger({"kind": "periodic", "rate_hz": 0})
     with pytest.raises(ConfigError, match="trigger"):
         make_trigger({"kind": "periodic", "hz": 5})
+
+
+def test_default_trigger_hook_sets_refuses_and_resolves():
+    from lanebench.controllers import Controller
+
+    class Own(Controller):
+        name = "own"
+
+        def default_trigger(self):
+            return None  # decides its own updates
+
+        def update(self, t, x):
+            return (0.0, 0.0)
+
+    class Slow(Own):
+        name = "slow"
+
+        def default_trigger(self):
+            return {"kind": "periodic", "rate_hz": 4.0}
+
+    assert "trigger" not in Own().resolved()
+    with pytest.raises(ConfigError, match="decides its own updates") as info:
+        Own(trigger={"kind": "every_step"})
+    assert info.value.field == "trigger"
+    assert Slow().resolved()["trigger"] == {"kind": "periodic", "rate_hz": 4.0}
+    assert Slow(trigger={"kind": "every_step"}).trigger.spec() == {"kind": "every_step"}
