@@ -25,7 +25,8 @@ class Metric:
 
     higher_is_better: the direction tables and stats mark as best (lower otherwise);
     timing: measured with perf_counter, so it depends on the machine and its load;
-    group: safety, tracking, cost, resources or actuators; in_summary: a column of summary.csv.
+    group: safety, tracking, cost, resources or actuators; in_summary: a column of summary.csv;
+    rate: a per-run bool that tables summarise as the fraction of runs (others: the median).
     """
 
     name: str
@@ -35,6 +36,7 @@ class Metric:
     timing: bool = False
     group: str = ""
     in_summary: bool = True
+    rate: bool = False
 
     @property
     def header(self) -> str:
@@ -45,7 +47,7 @@ class Metric:
 METRICS: tuple[Metric, ...] = (
     Metric("steps", "steps", group="run", in_summary=False),
     Metric("horizon_done", "simulated", "s", group="run", in_summary=False),
-    Metric("violated", "violation rate", group="safety"),  # a bool per run; tables show the rate
+    Metric("violated", "violation rate", group="safety", rate=True),
     Metric("time_outside", "time out", "s", group="safety"),
     Metric("max_excursion", "max exc.", "m", group="safety"),
     Metric("min_margin", "min margin", "m", higher_is_better=True, group="safety"),

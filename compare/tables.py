@@ -43,7 +43,7 @@ def check_metrics(summary: pd.DataFrame, metrics) -> None:
 def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
     """Median of each metric over the ok and diverged runs of each (scenario, controller), in first-seen order.
 
-    ``violated`` becomes the fraction of runs that left the lane; ``runs`` counts all runs and
+    A rate metric (``violated``) becomes the fraction of runs; ``runs`` counts all runs and
     ``failed`` those whose status is not ok.
     """
     check_metrics(summary, metrics)
@@ -54,7 +54,7 @@ def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
                "failed": int((group["status"] != "ok").sum())}
         for m in metrics:
             col = pd.Series(numeric(done[m]))
-            row[m] = col.mean() if m == "violated" else col.median()
+            row[m] = col.mean() if METRIC[m].rate else col.median()
         rows.append(row)
     return pd.DataFrame(rows)
 
