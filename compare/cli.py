@@ -80,13 +80,10 @@ class _Progress:
 
 
 def cmd_run(args) -> int:
-    import pandas as pd
-
-    from lanebench.compare.report import record_invocation
+    # Only what runs before the pool starts is imported here (pandas and the tables come after it).
     from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite
-    from lanebench.compare.store import summary_row
+    from lanebench.compare.store import record_invocation, summary_row
     from lanebench.compare.suite import load_suite
-    from lanebench.compare.tables import comparison, render
 
     if args.jobs is not None and args.jobs < 1:
         raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
@@ -108,6 +105,9 @@ def cmd_run(args) -> int:
               file=sys.stderr)
         return 130
     bar.close()
+    import pandas as pd
+
+    from lanebench.compare.tables import comparison, render
     summary = pd.DataFrame([summary_row(r) for r in records])
     print(render(comparison(summary)), end="")
     failed = [r for r in records if r["status"] != "ok"]

@@ -2,38 +2,23 @@
 of the runs and the exact command that reproduces them.
 
 ``lanebench run`` leaves DIR/invocation.json (the suite file, its SHA-256, the options that
-change results) and DIR/suite.toml (a copy of the suite as run); the report reads both.
+change results) and DIR/suite.toml (a copy of the suite as run; both written by
+``store.record_invocation``); the report reads both.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shlex
-import time
 from collections import Counter
 from pathlib import Path
 
 import pandas as pd
 
 from lanebench.compare import plots, stats
-from lanebench.compare.store import atomic_write, read_runs
+from lanebench.compare.store import INVOCATION, atomic_write, read_runs
 from lanebench.compare.tables import load_summary, render
-
-INVOCATION = "invocation.json"
-
-
-def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
-    """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
-    out = Path(out)
-    text = Path(suite_path).read_bytes()
-    atomic_write(out / "suite.toml", text)
-    info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
-            "only": list(only) if only else None, "fresh": fresh,
-            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
-
 
 def reproduce_command(out: Path, suite_name: str) -> str:
     """The ``lanebench run`` command that reproduces the results in ``out`` (into the same folder).

@@ -4,6 +4,8 @@ Layout (the result contract, documented in the README):
   DIR/runs/<run_id>.json    resolved config, metrics, status, traceback, diagnostics, provenance
   DIR/traces/<run_id>.npz   t, x, x_ref, u, u_cmd, updated
   DIR/summary.csv           one row per run, rebuilt from runs/*.json
+  DIR/invocation.json       the suite file, its SHA-256 and the options of the last ``lanebench run``
+  DIR/suite.toml            a copy of that suite file
 Every file is written to a temporary name in its folder and renamed, so a killed run
 leaves either the old file, the new one, or a stray ``*.tmp`` that readers ignore.
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import hashlib
 import io
 import json
 import math
@@ -19,6 +22,7 @@ import os
 import platform
 import subprocess
 import sys
+import time
 import warnings
 from importlib import metadata
 from pathlib import Path
@@ -105,6 +109,20 @@ def write_summary(out: Path, records: list[dict]) -> Path:
     path = Path(out) / "summary.csv"
     atomic_write(path, buf.getvalue().encode())
     return path
+
+
+INVOCATION = "invocation.json"
+
+
+def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
+    """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
+    out = Path(out)
+    text = Path(suite_path).read_bytes()
+    atomic_write(out / "suite.toml", text)
+    info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
+            "only": list(only) if only else None, "fresh": fresh,
+            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
 
 
 def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:

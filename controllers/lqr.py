@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-import control
 import numpy as np
 
 from lanebench.controllers.base import Controller, Problem
@@ -59,6 +58,8 @@ def riccati(v_d: float, w_d: float, Q: np.ndarray, R: np.ndarray) -> tuple[np.nd
     Raises ConfigError when the model is not stabilisable there (its eigenvalues 0, +-i w_d
     all lie on the imaginary axis, so stabilisable means controllable; it fails at v_d = w_d = 0).
     """
+    import control  # here, not at the top: importing it costs ~1 s (it loads matplotlib.pyplot, scipy.signal)
+
     A, B = error_model(v_d, w_d)
     if np.linalg.matrix_rank(control.ctrb(A, B)) < 3:
         raise ConfigError("reference", {"v_d": v_d, "w_d": w_d},
