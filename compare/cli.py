@@ -98,7 +98,7 @@ def cmd_run(args) -> int:
     bar = _Progress()
     try:
         records = run_suite(suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar,
-                            dask=args.dask)
+                            dask=args.dask, notify=lambda line: print(f"lanebench: {line}", file=sys.stderr))
     except KeyboardInterrupt:
         bar.close()
         print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",

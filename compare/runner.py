@@ -15,21 +15,32 @@ import signal
 import threading
 import traceback
 import warnings
+from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable
 
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
+from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import finished_ids, provenance, read_runs, write_run, write_summary
+from lanebench.compare.store import finished_records, read_runs, write_run, write_summary
 from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_scenario
 from lanebench.plants.errors import LanebenchError
 
 
-def run_one(spec: RunSpec) -> tuple[dict, object]:
+def _build(spec: dict):
+    """The controller of a resolved controller spec (``kind`` and its config keys)."""
+    return controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"})
+
+
+def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     """Run one spec; return its record and trace (None if the controller could not be built).
 
+    code: the run's code fingerprint (``provenance.fingerprint``) as ``run_suite`` computed it before the
+        workers started (default: computed here). Spawned and Dask workers import the code again, so a
+        file edited meanwhile leaves a fingerprint older than the code that ran: the run is redone next
+        time, never kept as current.
     A controller that fails to build or to run is a status in the record, never an exception.
     """
     record = {"run_id": spec.run_id, "suite": spec.suite, "scenario_id": spec.scenario_id,
@@ -37,22 +48,22 @@ def run_one(spec: RunSpec) -> tuple[dict, object]:
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
     scenario = build_scenario(spec.scenario)
-    params = {k: v for k, v in spec.controller.items() if k != "kind"}
     trace = None
     try:
-        controller = controllers.make(spec.controller["kind"], **params)
+        controller = _build(spec.controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
     else:
+        record["fingerprint"] = code or fingerprint(controller)
         trace = simulate(controller, scenario, seed=spec.seed)
         record.update(status=trace.status, message=trace.message, metrics=metrics(trace, scenario),
                       diagnostics=trace.diagnostics)
     return record, trace
 
 
-def execute(spec: RunSpec, out: Path | None = None) -> dict:
+def execute(spec: RunSpec, out: Path | None = None, code: dict | None = None) -> dict:
     """Run one spec; store it under ``out`` if given (trace, then record); return its record."""
-    record, trace = run_one(spec)
+    record, trace = run_one(spec, code)
     if out is not None:
         write_run(Path(out), record, trace)
     return record
@@ -115,9 +126,36 @@ def _forget(out: Path, run_ids: Iterable[str]) -> None:
         (out / "traces" / f"{rid}.npz").unlink(missing_ok=True)
 
 
+def _current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
+    """The code fingerprint of each controller row as the code stands now (None: it cannot be built)."""
+    code = {}
+    for r in runs:
+        if r.controller_id not in code:
+            try:
+                code[r.controller_id] = fingerprint(_build(r.controller))
+            except Exception:  # the run will record the failure as its status
+                code[r.controller_id] = None
+    return code
+
+
+def _stale(stored: dict | None, current: dict | None) -> str | None:
+    return "the controller cannot be built now" if current is None else stale_reason(stored, current)
+
+
+def _stale_message(stale: dict[str, str]) -> str:
+    reasons = Counter(stale.values())
+    n = len(stale)
+    return (f"rerunning {n} finished run{'s' * (n != 1)} whose code changed since they ran: "
+            + "; ".join(f"{reason} ({count})" for reason, count in reasons.most_common()))
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=3)
+
+
 def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterable[str] | None = None,
               fresh: bool = False, progress: Callable[[int, int], None] | None = None,
-              dask: str | None = None) -> list[dict]:
+              dask: str | None = None, notify: Callable[[str], None] | None = None) -> list[dict]:
     """Run every (selected) run of ``suite`` into ``out``; return the records in suite order.
 
     jobs: worker processes (default: all cores, at most one per run; 1 runs serially in this process);
@@ -126,6 +164,8 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
         workers send record and trace back and this process writes them, so no shared disk is needed.
     fresh: delete the selected runs' earlier results first and rerun them.
     progress: called as progress(done, total) at the start and after each run.
+    notify: called with one line saying how many finished runs are rerun because their code fingerprint
+        (``provenance``) differs from the current code, and why (default: ``warnings.warn``).
     Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
     finished ones (errored runs are rerun). KeyboardInterrupt cancels the queued runs and propagates;
     in a process pool the runs in flight finish and are stored first, on Dask they are cancelled.
@@ -136,8 +176,13 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     runs = select(suite.runs(), only)
     if fresh:
         _forget(out, (r.run_id for r in runs))
-    done = finished_ids(out)
-    todo = [r for r in runs if r.run_id not in done]
+    code = _current_code(runs)
+    done = finished_records(out)
+    stale = {r.run_id: reason for r in runs if r.run_id in done
+             and (reason := _stale(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
+    if stale:
+        (notify or _warn)(_stale_message(stale))
+    todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
     total, count = len(runs), len(runs) - len(todo)
     if progress:
         progress(count, total)
@@ -150,7 +195,7 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
 
     workers = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
     if dask is not None:
-        _run_dask(todo, out, dask, jobs, finished)
+        _run_dask(todo, out, dask, jobs, finished, code)
     elif todo and workers == 1:
         import lanebench
         if not lanebench.BLAS_SINGLE_THREADED:
@@ -158,10 +203,10 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
                           "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
                           stacklevel=2)
         for spec in todo:
-            execute(spec, out)
+            execute(spec, out, code[spec.controller_id])
             finished()
     elif todo:
-        _run_pool(todo, out, workers, finished)
+        _run_pool(todo, out, workers, finished, code)
     by_id = {r["run_id"]: r for r in read_runs(out)}
     records = [by_id[r.run_id] for r in runs if r.run_id in by_id]
     ours = {r["run_id"] for r in records}
@@ -181,13 +226,13 @@ def _pool_context():
     return multiprocessing.get_context("spawn")
 
 
-def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None]) -> None:
+def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None], code: dict) -> None:
     """The local process pool (one BLAS thread per worker, SIGINT left to the parent)."""
     ctx = _pool_context()
     with _single_threaded_children():
         pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
         try:
-            pending = {pool.submit(execute, spec, out) for spec in todo}
+            pending = {pool.submit(execute, spec, out, code[spec.controller_id]) for spec in todo}
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
@@ -214,7 +259,8 @@ def dask_available() -> bool:
     return importlib.util.find_spec("distributed") is not None
 
 
-def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, finished: Callable[[], None]) -> None:
+def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, finished: Callable[[], None],
+              code: dict) -> None:
     """Dask: ``address`` is ``"local"`` (a LocalCluster of ``jobs`` single-threaded worker processes)
     or a scheduler address. Workers return (record, trace); this process stores each as it arrives
     and drops it, so memory stays flat however many runs there are."""
@@ -235,7 +281,7 @@ def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, fi
                 client = stack.enter_context(Client(address, timeout=DASK_CONNECT_TIMEOUT))
             except (OSError, TimeoutError, ValueError) as exc:
                 raise LanebenchError(f"--dask: cannot reach a Dask scheduler at {address!r}: {exc}") from None
-        futures = [client.submit(run_one, spec, key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
+        futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
         try:
             for fut in as_completed(futures):
                 record, trace = fut.result()

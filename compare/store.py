@@ -13,18 +13,13 @@ leaves either the old file, the new one, or a stray ``*.tmp`` that readers ignor
 from __future__ import annotations
 
 import csv
-import functools
 import hashlib
 import io
 import json
 import math
 import os
-import platform
-import subprocess
-import sys
 import time
 import warnings
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -85,9 +80,13 @@ def read_runs(out: Path) -> list[dict]:
     return records
 
 
+def finished_records(out: Path) -> dict[str, dict]:
+    """Runs already done in DIR by run id: readable records whose status is not ``error`` (errors rerun)."""
+    return {r["run_id"]: r for r in read_runs(out) if r.get("status") != "error" and "run_id" in r}
+
+
 def finished_ids(out: Path) -> set[str]:
-    """Run ids already done in DIR: readable records whose status is not ``error`` (errors rerun)."""
-    return {r["run_id"] for r in read_runs(out) if r.get("status") != "error" and "run_id" in r}
+    return set(finished_records(out))
 
 
 def summary_row(record: dict) -> dict:
@@ -128,21 +127,3 @@ def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fr
 def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:
     with np.load(Path(out) / "traces" / f"{run_id}.npz") as data:
         return {k: data[k] for k in data.files}
-
-
-@functools.cache
-def provenance() -> dict:
-    """Versions, git commit and platform of this process, for every run record."""
-    versions = {}
-    for dist in ("lanebench", "numpy", "scipy", "casadi", "osqp", "control", "qpsolvers"):
-        try:
-            versions[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            versions[dist] = None
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                                text=True, timeout=5).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
-    return {"versions": versions, "python": sys.version.split()[0], "git_commit": commit,
-            "platform": platform.platform(), "machine": platform.machine()}

@@ -99,3 +99,8 @@ class Controller(abc.ABC):
         """Per-run extras (fallbacks, solver statuses, final weights...), numbers only."""
         return {}
 
+    def code_classes(self) -> tuple[type, ...]:
+        """The Controller classes whose code a run of this instance executes: its own, and a wrapper's
+        wrapped controllers too (override then). Their modules make up the run's code fingerprint."""
+        return (type(self),)
+

@@ -412,6 +412,10 @@ class CBFQP(Controller):
         out.update({f"nominal_{k}": float(v) for k, v in self._nominal.diagnostics().items()})
         return out
 
+    def code_classes(self) -> tuple[type, ...]:
+        cfg = self.config
+        return (type(self), *make(cfg.nominal, **cfg.nominal_params).code_classes())
+
 
 def _resolve_nominal(name: str, params: dict) -> dict:
     """The nominal's config keys with every default filled in; ConfigError naming the field if bad."""
