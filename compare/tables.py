@@ -5,12 +5,14 @@ Markdown and LaTeX are formatted here (a few lines, no extra dependency); CSV vi
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from lanebench.compare.store import read_runs
 from lanebench.plants.errors import LanebenchError
 
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
@@ -29,6 +31,19 @@ def load_summary(out: Path) -> pd.DataFrame:
     if not path.is_file():
         raise LanebenchError(f"{path}: no summary.csv (is {out} a lanebench results folder?)")
     return pd.read_csv(path)
+
+
+def load_results(out: Path) -> pd.DataFrame:
+    """A results folder as a DataFrame, one row per run: summary.csv's columns (run_id, suite, scenario,
+    controller, seed, status, the metrics) plus each run's ``case``, ``replicate`` and drawn sweep values
+    ``draw.<axis>`` (a drawn reference as its JSON text). ``stats.describe`` and ``stats.paired`` take it."""
+    summary = load_summary(out)
+    extra = [{"run_id": r["run_id"], "case": r.get("case", 0), "replicate": r.get("replicate", 0),
+              **{f"draw.{axis}": json.dumps(v, sort_keys=True) if isinstance(v, dict) else v
+                 for axis, v in r.get("draw", {}).items()}} for r in read_runs(out)]
+    if not extra:
+        return summary
+    return summary.merge(pd.DataFrame(extra), on="run_id", how="left")
 
 
 def numeric(col: pd.Series) -> np.ndarray:

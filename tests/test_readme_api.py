@@ -1,0 +1,56 @@
+"""The README's "Python API" section runs as written: its ```python blocks, in order, in an empty folder."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def api_blocks() -> list[str]:
+    text = README.read_text()
+    section = re.search(r"^## Python API\n(.*?)(?=^## )", text, re.S | re.M)
+    assert section, "README has no '## Python API' section"
+    return re.findall(r"^```python\n(.*?)^```", section.group(1), re.S | re.M)
+
+
+def test_readme_python_api_snippets_run(tmp_path):
+    blocks = api_blocks()
+    assert len(blocks) >= 3
+    proc = subprocess.run([sys.executable, "-c", "\n".join(blocks)], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = pd.read_csv(tmp_path / "results" / "small" / "summary.csv")
+    assert sorted(summary["controller"]) == ["lqr"] * 4 + ["lqr_20hz"] * 4
+    assert set(summary["status"]) == {"ok"}
+    # 20 Hz over 1 s: 20 updates (k = 0 and every 50 steps); every step: 1000
+    assert summary.groupby("controller")["updates"].unique().to_dict() == {"lqr": [1000], "lqr_20hz": [20]}
+
+
+def test_load_results_is_the_summary_plus_run_columns(tmp_path):
+    from lanebench.compare import load_results, load_suite, run_suite
+    (tmp_path / "s.toml").write_text("""
+name = "s"
+seeds = 1
+[scenario_defaults]
+horizon = 0.1
+dt = 0.001
+limits = { v_max = 6.04, w_max = 6.04 }
+[[scenarios]]
+id = "ellipse"
+reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
+lane_half_width = 0.2
+sweep = { offset = [-0.5, 0.5] }
+[[controllers]]
+id = "lqr"
+kind = "lqr"
+""")
+    records = run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1)
+    df = load_results(tmp_path / "out")
+    summary = pd.read_csv(tmp_path / "out" / "summary.csv")
+    pd.testing.assert_frame_equal(df[summary.columns], summary)
+    assert df["draw.offset"].tolist() == [r["draw"]["offset"] for r in records] == [-0.5, 0.5]
+    assert df["case"].tolist() == [0, 1] and df["replicate"].tolist() == [0, 0]
