@@ -59,15 +59,23 @@ def lanebench_fingerprint() -> dict:
 
 
 @functools.cache
-def _module_distributions() -> dict[str, list[str]]:
-    return metadata.packages_distributions()
+def _distribution_of(top: str) -> str | None:
+    """The distribution that installs the top-level package ``top`` (None: none does). Cheap paths first:
+    ``packages_distributions()`` reads every installed distribution's file list (~0.1 s)."""
+    if top == "lanebench":
+        return "lanebench"
+    from lanebench.controllers import ENTRY_POINT_GROUP
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if ep.dist is not None and ep.module.partition(".")[0] == top:
+            return ep.dist.name
+    dists = metadata.packages_distributions().get(top, [])
+    return dists[0] if dists else None
 
 
 def class_fingerprint(cls: type) -> dict:
     """``cls`` as ``module:qualname``, its distribution and version, and the SHA-256 of its module file."""
     module = sys.modules[cls.__module__]
-    dists = _module_distributions().get(cls.__module__.partition(".")[0], [])
-    dist = dists[0] if dists else None
+    dist = _distribution_of(cls.__module__.partition(".")[0])
     path = getattr(module, "__file__", None)
     return {"class": f"{cls.__module__}:{cls.__qualname__}", "distribution": dist,
             "version": metadata.version(dist) if dist else None,
