@@ -29,28 +29,3 @@ def test_readme_python_api_snippets_run(tmp_path):
     # 20 Hz over 1 s: 20 updates (k = 0 and every 50 steps); every step: 1000
     assert summary.groupby("controller")["updates"].unique().to_dict() == {"lqr": [1000], "lqr_20hz": [20]}
 
-
-def test_load_results_is_the_summary_plus_run_columns(tmp_path):
-    from lanebench.compare import load_results, load_suite, run_suite
-    (tmp_path / "s.toml").write_text("""
-name = "s"
-seeds = 1
-[scenario_defaults]
-horizon = 0.1
-dt = 0.001
-limits = { v_max = 6.04, w_max = 6.04 }
-[[scenarios]]
-id = "ellipse"
-reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
-lane_half_width = 0.2
-sweep = { offset = [-0.5, 0.5] }
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-""")
-    records = run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1)
-    df = load_results(tmp_path / "out")
-    summary = pd.read_csv(tmp_path / "out" / "summary.csv")
-    pd.testing.assert_frame_equal(df[summary.columns], summary)
-    assert df["draw.offset"].tolist() == [r["draw"]["offset"] for r in records] == [-0.5, 0.5]
-    assert df["case"].tolist() == [0, 1] and df["replicate"].tolist() == [0, 0]

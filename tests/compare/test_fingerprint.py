@@ -16,6 +16,7 @@ from lanebench.compare import cli, provenance
 from lanebench.compare.runner import run_suite
 from lanebench.compare.suite import load_suite
 from lanebench.controllers.registry import _REGISTERED
+from suite_text import suite_toml
 
 TOY_NAME, TOY_MODULE = "toy_fingerprint", "toy_fingerprint_mod"
 TOY_SOURCE = '''
@@ -34,25 +35,20 @@ class Toy(Controller):
 SPEED = {speed}
 '''
 
-SUITE = """
-name = "fingerprint"
-seeds = 1
-[scenario_defaults]
-horizon = 0.2
-dt = 0.001
-limits = { v_max = 6.04, w_max = 6.04 }
-lane_half_width = 0.2
+SCENARIO = """
 [[scenarios]]
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
 x0 = [1.3, 0.0, 1.5707963]
-[[controllers]]
-id = "toy"
-kind = "toy_fingerprint"
-[[controllers]]
-id = "lqr"
-kind = "lqr"
 """
+
+
+def suite_file(tmp_path, kind: str | None = None) -> Path:
+    """A 0.2 s suite: the two LQR rows of suite_text, after a row ``kind`` (id = kind) if given."""
+    extra = f'[[controllers]]\nid = "{kind}"\nkind = "{kind}"\n' if kind else ""
+    path = tmp_path / "fingerprint.toml"
+    path.write_text(suite_toml("fingerprint", SCENARIO + extra, horizon=0.2))
+    return path
 
 
 def sha256(path: Path) -> str:
@@ -87,16 +83,15 @@ def records(out: Path) -> dict[str, dict]:
 
 def test_a_changed_controller_module_is_rerun_and_the_cli_says_why(toy, tmp_path, capsys):
     module = toy(0.5)
-    suite, out = tmp_path / "fingerprint.toml", tmp_path / "out"
-    suite.write_text(SUITE)
-    argv = ["run", str(suite), "--out", str(out), "--jobs", "1"]
+    out = tmp_path / "out"
+    argv = ["run", str(suite_file(tmp_path, TOY_NAME)), "--out", str(out), "--jobs", "1"]
     assert cli.main(argv) == 0
     assert "rerunning" not in capsys.readouterr().err
     first = records(out)
-    toy_code = first["toy"]["fingerprint"]["controller"]
+    toy_code = first[TOY_NAME]["fingerprint"]["controller"]
     assert toy_code == [{"class": f"{TOY_MODULE}:Toy", "distribution": None, "version": None,
                          "source_sha256": sha256(module)}]
-    assert first["toy"]["metrics"]["max_abs_v"] == 0.5
+    assert first[TOY_NAME]["metrics"]["max_abs_v"] == 0.5
 
     assert cli.main(argv) == 0  # nothing changed: nothing rerun
     assert "rerunning" not in capsys.readouterr().err
@@ -108,18 +103,16 @@ def test_a_changed_controller_module_is_rerun_and_the_cli_says_why(toy, tmp_path
     assert lines == [f"lanebench: rerunning 1 finished run whose code changed since they ran: "
                      f"source of {TOY_MODULE} changed (1)"]
     second = records(out)
-    assert second["toy"]["metrics"]["max_abs_v"] == 0.25  # rerun with the new code
-    assert second["toy"]["fingerprint"]["controller"][0]["source_sha256"] == sha256(module)
+    assert second[TOY_NAME]["metrics"]["max_abs_v"] == 0.25  # rerun with the new code
+    assert second[TOY_NAME]["fingerprint"]["controller"][0]["source_sha256"] == sha256(module)
     assert second["lqr"] == first["lqr"]  # the unchanged controller's run is kept as it was
 
 
 def test_a_record_without_fingerprint_is_rerun(tmp_path):
-    suite_file = tmp_path / "s.toml"
-    suite_file.write_text(SUITE.split("[[controllers]]")[0] + '[[controllers]]\nid = "lqr"\nkind = "lqr"\n')
     out = tmp_path / "out"
-    suite = load_suite(str(suite_file))
+    suite = load_suite(str(suite_file(tmp_path)))
     run_suite(suite, out, jobs=1)
-    path = next((out / "runs").glob("*.json"))
+    path = out / "runs" / f"{records(out)['lqr']['run_id']}.json"
     record = json.loads(path.read_text())
     current = record.pop("fingerprint")
     path.write_text(json.dumps(record))
@@ -131,11 +124,9 @@ def test_a_record_without_fingerprint_is_rerun(tmp_path):
 
 
 def test_plugin_fingerprint_names_its_distribution_and_a_new_version_reruns(tmp_path):
-    suite_file = tmp_path / "s.toml"
-    suite_file.write_text(SUITE.split("[[controllers]]")[0] + '[[controllers]]\nid = "k"\nkind = "kanayama"\n')
-    suite, out = load_suite(str(suite_file)), tmp_path / "out"
+    suite, out = load_suite(str(suite_file(tmp_path, "kanayama"))), tmp_path / "out"
     run_suite(suite, out, jobs=1)
-    path = next((out / "runs").glob("*.json"))
+    path = out / "runs" / f"{records(out)['kanayama']['run_id']}.json"
     record = json.loads(path.read_text())
     plugin = importlib.import_module("lanebench_kanayama")
     assert record["fingerprint"]["controller"] == [
