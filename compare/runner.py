@@ -54,7 +54,7 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
     else:
-        record["fingerprint"] = code or fingerprint(controller)
+        record["fingerprint"] = code if code is not None else fingerprint(controller)
         trace = simulate(controller, scenario, seed=spec.seed)
         record.update(status=trace.status, message=trace.message, metrics=metrics(trace, scenario),
                       diagnostics=trace.diagnostics)
@@ -145,7 +145,7 @@ def _stale(stored: dict | None, current: dict | None) -> str | None:
 def _stale_message(stale: dict[str, str]) -> str:
     reasons = Counter(stale.values())
     n = len(stale)
-    return (f"rerunning {n} finished run{'s' * (n != 1)} whose code changed since they ran: "
+    return (f"rerunning {n} finished run{'s' * (n != 1)} whose code fingerprint does not match the current code: "
             + "; ".join(f"{reason} ({count})" for reason, count in reasons.most_common()))
 
 
@@ -281,7 +281,8 @@ def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, fi
                 client = stack.enter_context(Client(address, timeout=DASK_CONNECT_TIMEOUT))
             except (OSError, TimeoutError, ValueError) as exc:
                 raise LanebenchError(f"--dask: cannot reach a Dask scheduler at {address!r}: {exc}") from None
-        futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
+        futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
+                   for spec in todo]
         try:
             for fut in as_completed(futures):
                 record, trace = fut.result()

@@ -100,7 +100,7 @@ def test_a_changed_controller_module_is_rerun_and_the_cli_says_why(toy, tmp_path
     toy(0.25)  # a new module source (and new behaviour)
     assert cli.main(argv) == 0
     lines = [line for line in capsys.readouterr().err.splitlines() if "rerunning" in line]
-    assert lines == [f"lanebench: rerunning 1 finished run whose code changed since they ran: "
+    assert lines == [f"lanebench: rerunning 1 finished run whose code fingerprint does not match the current code: "
                      f"source of {TOY_MODULE} changed (1)"]
     second = records(out)
     assert second[TOY_NAME]["metrics"]["max_abs_v"] == 0.25  # rerun with the new code
@@ -118,7 +118,7 @@ def test_a_record_without_fingerprint_is_rerun(tmp_path):
     path.write_text(json.dumps(record))
     messages = []
     run_suite(suite, out, jobs=1, notify=messages.append)
-    assert messages == ["rerunning 1 finished run whose code changed since they ran: "
+    assert messages == ["rerunning 1 finished run whose code fingerprint does not match the current code: "
                         "recorded without a code fingerprint (1)"]
     assert json.loads(path.read_text())["fingerprint"] == current
 
@@ -137,7 +137,7 @@ def test_plugin_fingerprint_names_its_distribution_and_a_new_version_reruns(tmp_
     path.write_text(json.dumps(record))
     messages = []
     run_suite(suite, out, jobs=1, notify=messages.append)
-    assert messages == ["rerunning 1 finished run whose code changed since they ran: "
+    assert messages == ["rerunning 1 finished run whose code fingerprint does not match the current code: "
                         f"lanebench-kanayama 0.0.1 -> {metadata.version('lanebench-kanayama')} (1)"]
 
 
