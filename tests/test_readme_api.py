@@ -24,8 +24,8 @@ def test_readme_python_api_snippets_run(tmp_path):
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     summary = pd.read_csv(tmp_path / "results" / "small" / "summary.csv")
-    assert sorted(summary["controller"]) == ["lqr"] * 4 + ["lqr_20hz"] * 4
+    assert sorted(summary["controller"]) == ["lqr"] * 3 + ["lqr_20hz"] * 3
     assert set(summary["status"]) == {"ok"}
-    # 20 Hz over 1 s: 20 updates (k = 0 and every 50 steps); every step: 1000
-    assert summary.groupby("controller")["updates"].unique().to_dict() == {"lqr": [1000], "lqr_20hz": [20]}
+    # 20 Hz over 0.5 s: 10 updates (k = 0 and every 50 steps); every step: 500
+    assert summary.groupby("controller")["updates"].unique().to_dict() == {"lqr": [500], "lqr_20hz": [10]}
 
