@@ -216,8 +216,9 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
 
 def _pool_context():
     """Forked workers where the platform has fork and this process runs no other thread: they start
-    with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
-    about 2 s each). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
+    with the controller modules the suite load imported, casadi and osqp included (spawned ones
+    re-import them; python-control, imported by the first Riccati solve, is imported by each worker
+    either way). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
     get one BLAS thread from the environment."""
     import lanebench
     if ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
