@@ -41,9 +41,11 @@ def reproduce_command(out: Path, suite_name: str) -> str:
 def _provenance(out: Path) -> list[str]:
     """Counts of statuses, commits, versions and platforms over every stored run."""
     commits, versions, platforms, statuses, suites = Counter(), Counter(), Counter(), Counter(), Counter()
+    sources = Counter()
     for r in read_runs(out):
         p = r.get("provenance", {})
         commits[p.get("git_commit") or "unknown"] += 1
+        sources[(r.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")] += 1
         versions[json.dumps(p.get("versions", {}), sort_keys=True)] += 1
         platforms[f"{p.get('platform')} ({p.get('machine')}), Python {p.get('python')}"] += 1
         statuses[r.get("status")] += 1
@@ -51,6 +53,8 @@ def _provenance(out: Path) -> list[str]:
     lines = [f"- runs: {sum(statuses.values())} ({', '.join(f'{k}: {v}' for k, v in sorted(statuses.items()))})",
              f"- suites: {', '.join(f'{k} ({v})' for k, v in suites.items())}"]
     lines += [f"- git commit `{c}`: {n} runs" for c, n in commits.most_common()]
+    lines += [f"- lanebench sources (SHA-256 in the code fingerprint) `{h}`: {n} runs"
+              for h, n in sources.most_common()]
     for v, n in versions.most_common():
         lines.append(f"- versions ({n} runs): " + ", ".join(f"{k} {x}" for k, x in json.loads(v).items()))
     lines += [f"- platform ({n} runs): {p}" for p, n in platforms.most_common()]

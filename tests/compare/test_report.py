@@ -4,7 +4,7 @@ import shlex
 
 import pandas as pd
 
-from lanebench.compare import cli
+from lanebench.compare import cli, provenance
 from lanebench.compare.stats import TIMING_METRICS
 from suite_text import suite_toml
 
@@ -30,6 +30,8 @@ def test_report_has_tables_figures_provenance_and_a_working_command(tmp_path, ca
     for fig in ("figures/margin.png", "figures/pareto.png", "figures/margin.pdf"):
         assert fig in text and (out / fig).is_file()
     assert "runs: 6 (ok: 6)" in text
+    source = provenance.lanebench_fingerprint()["source_sha256"]
+    assert f"- lanebench sources (SHA-256 in the code fingerprint) `{source}`: 6 runs" in text
     command = text.split("```sh\n")[1].splitlines()[0]
     argv = shlex.split(command)
     assert argv[:2] == ["lanebench", "run"]
