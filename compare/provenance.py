@@ -74,7 +74,7 @@ def _distribution_of(top: str) -> str | None:
 
 def class_fingerprint(cls: type) -> dict:
     """``cls`` as ``module:qualname``, its distribution and version, and the SHA-256 of its module file."""
-    module = sys.modules[cls.__module__]
+    module = sys.modules.get(cls.__module__)  # None for a class made without a module
     dist = _distribution_of(cls.__module__.partition(".")[0])
     path = getattr(module, "__file__", None)
     return {"class": f"{cls.__module__}:{cls.__qualname__}", "distribution": dist,

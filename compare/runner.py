@@ -51,10 +51,10 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     trace = None
     try:
         controller = _build(spec.controller)
+        record["fingerprint"] = code if code is not None else fingerprint(controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
     else:
-        record["fingerprint"] = code if code is not None else fingerprint(controller)
         trace = simulate(controller, scenario, seed=spec.seed)
         record.update(status=trace.status, message=trace.message, metrics=metrics(trace, scenario),
                       diagnostics=trace.diagnostics)
