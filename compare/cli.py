@@ -108,13 +108,10 @@ def _interruptible(out: Path, work):
 
 
 def cmd_run(args) -> int:
-    import pandas as pd
-
-    from lanebench.compare.report import record_invocation
+    # Only what runs before the pool starts is imported here (pandas and the tables come after it).
     from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite
-    from lanebench.compare.store import summary_row
+    from lanebench.compare.store import record_invocation, summary_row
     from lanebench.compare.suite import load_suite
-    from lanebench.compare.tables import comparison, render
 
     if args.jobs is not None and args.jobs < 1:
         raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
@@ -126,10 +123,14 @@ def cmd_run(args) -> int:
     out = args.out or Path("lanebench-results") / suite.name
     out.mkdir(parents=True, exist_ok=True)
     record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh)
-    records = _interruptible(out, lambda bar: run_suite(suite, out, jobs=args.jobs, only=args.only,
-                                                        fresh=args.fresh, progress=bar, dask=args.dask))
+    records = _interruptible(out, lambda bar: run_suite(
+        suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
+        notify=lambda line: print(f"lanebench: {line}", file=sys.stderr)))
     if records is None:
         return 130
+    import pandas as pd
+
+    from lanebench.compare.tables import comparison, render
     summary = pd.DataFrame([summary_row(r) for r in records])
     print(render(comparison(summary)), end="")
     failed = [r for r in records if r["status"] != "ok"]

@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from lanebench.compare import plots
-from lanebench.compare.runner import Batch, executor
+from lanebench.compare.runner import Batch, current_code, executor, stale
 from lanebench.compare.store import atomic_write, json_bytes, read_record, read_runs, write_summary
 from lanebench.compare.suite import PROFILE_AXES, RunSpec, Suite, SuiteError, draw_spec, load_suite
 from lanebench.compare.tables import render
@@ -207,8 +207,9 @@ def _margin(record: dict) -> float:
 
 def _evaluator(suite: Suite, box: SearchBox, controller_id: str, controller: dict, seed: int, out: Path,
                run: Batch, finished: Callable[[], None], search: Search) -> Callable[[np.ndarray], np.ndarray]:
-    """evaluate(Z): run the points Z (m, dim) as one batch (stored runs are read back, not rerun)
-    and log them in ``search``; returns their objectives."""
+    """evaluate(Z): run the points Z (m, dim) as one batch (stored runs are read back, not rerun,
+    unless errored or stale: see ``run_suite``) and log them in ``search``; returns their objectives."""
+    code: dict = {}
 
     def evaluate(Z: np.ndarray) -> np.ndarray:
         specs = []
@@ -216,14 +217,17 @@ def _evaluator(suite: Suite, box: SearchBox, controller_id: str, controller: dic
             draw = box.draw(z)
             specs.append(RunSpec(suite.name, box.scenario_id, draw_spec(box.base, draw), controller_id, controller,
                                  seed, case=search.evaluations + len(specs), draw=tuple(draw.items())))
+        if not code:  # the controller's code fingerprint, computed once
+            code.update(current_code(specs[:1]))
         todo = {}
         for spec in specs:
             record = read_record(out, spec.run_id)
-            if record is None or record.get("status") == "error":
+            if (record is None or record.get("status") == "error"
+                    or stale(record.get("fingerprint"), code[controller_id]) is not None):
                 todo.setdefault(spec.run_id, spec)
             else:
                 finished()
-        run(list(todo.values()), out, finished)
+        run(list(todo.values()), out, finished, code)
         margins = []
         for spec in specs:
             record = read_record(out, spec.run_id) or {"status": "error"}

@@ -2,38 +2,24 @@
 of the runs and the exact command that reproduces them.
 
 ``lanebench run`` leaves DIR/invocation.json (the suite file, its SHA-256, the options that
-change results) and DIR/suite.toml (a copy of the suite as run); the report reads both.
+change results) and DIR/suite.toml (a copy of the suite as run; both written by
+``store.record_invocation``); the report reads both.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shlex
-import time
 from collections import Counter
 from pathlib import Path
 
 import pandas as pd
 
 from lanebench.compare import falsify, plots, stats
-from lanebench.compare.store import atomic_write, read_runs
+from lanebench.compare.metrics import METRIC
+from lanebench.compare.store import INVOCATION, atomic_write, read_runs
 from lanebench.compare.tables import load_summary, render
-
-INVOCATION = "invocation.json"
-
-
-def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
-    """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
-    out = Path(out)
-    text = Path(suite_path).read_bytes()
-    atomic_write(out / "suite.toml", text)
-    info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
-            "only": list(only) if only else None, "fresh": fresh,
-            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
-
 
 def reproduce_command(out: Path, suite_name: str) -> str:
     """The ``lanebench run`` command that reproduces the results in ``out`` (into the same folder).
@@ -56,9 +42,11 @@ def reproduce_command(out: Path, suite_name: str) -> str:
 def _provenance(out: Path) -> list[str]:
     """Counts of statuses, commits, versions and platforms over every stored run."""
     commits, versions, platforms, statuses, suites = Counter(), Counter(), Counter(), Counter(), Counter()
+    sources = Counter()
     for r in read_runs(out):
         p = r.get("provenance", {})
         commits[p.get("git_commit") or "unknown"] += 1
+        sources[(r.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")] += 1
         versions[json.dumps(p.get("versions", {}), sort_keys=True)] += 1
         platforms[f"{p.get('platform')} ({p.get('machine')}), Python {p.get('python')}"] += 1
         statuses[r.get("status")] += 1
@@ -66,6 +54,8 @@ def _provenance(out: Path) -> list[str]:
     lines = [f"- runs: {sum(statuses.values())} ({', '.join(f'{k}: {v}' for k, v in sorted(statuses.items()))})",
              f"- suites: {', '.join(f'{k} ({v})' for k, v in suites.items())}"]
     lines += [f"- git commit `{c}`: {n} runs" for c, n in commits.most_common()]
+    lines += [f"- lanebench sources (SHA-256 in the code fingerprint) `{h}`: {n} runs"
+              for h, n in sources.most_common()]
     for v, n in versions.most_common():
         lines.append(f"- versions ({n} runs): " + ", ".join(f"{k} {x}" for k, x in json.loads(v).items()))
     lines += [f"- platform ({n} runs): {p}" for p, n in platforms.most_common()]
@@ -90,13 +80,14 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     controllers = list(dict.fromkeys(summary["controller"]))
     baseline = baseline or controllers[0]
     desc = stats.describe(summary, metrics, seed=seed)
-    safety = [m for m in metrics if m in stats.SAFETY_METRICS]
+    safety = [m for m in metrics if METRIC[m].group == "safety"]
 
     def table(group, violation=True):
         cells, bold = stats.stats_table(desc, group, violation)
         return render(cells, "md", bold)
 
-    others = [m for m in metrics if m not in stats.SAFETY_METRICS]
+    others = [m for m in metrics if METRIC[m].group != "safety"]
+    higher = [m for m in metrics if METRIC[m].higher_is_better]
     pairs = stats.paired(summary, baseline, metrics) if len(controllers) > 1 else pd.DataFrame()
     figures = plots.plot_suite(out, summary, out / "figures")
     rel = lambda p: Path(os.path.relpath(Path(p).resolve(), dest.parent.resolve())).as_posix()  # noqa: E731
@@ -104,8 +95,10 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
              "Per (scenario, controller): `n` runs with metrics (status ok or diverged; errored runs have none) "
              f"summarised by each cell; mean with a percentile-bootstrap {stats.CONFIDENCE:.0%} CI "
              f"({stats.BOOTSTRAP_RESAMPLES} resamples, seed {seed}); violation rate with the Wilson interval. "
-             "Bold: best value of the column within its scenario (lower is better except for min_margin). "
-             "Timing metrics (compute_*) depend on the machine and its load.", "",
+             "Bold: best value of the column within its scenario (lower is better"
+             f"{' except for ' + ', '.join(higher) if higher else ''}). "
+             f"Timing metrics ({', '.join(m for m in metrics if METRIC[m].timing) or 'none here'}) depend on "
+             "the machine and its load.", "",
              "## Safety", "", table(safety), "## Tracking, cost and resources", "", table(others, violation=False)]
     if len(pairs):
         lines += [f"## Paired comparison against `{baseline}`", "",

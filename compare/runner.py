@@ -15,33 +15,47 @@ import signal
 import threading
 import traceback
 import warnings
+from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
+import lanebench
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
+from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import finished_ids, provenance, read_runs, write_run, write_summary
-from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_scenario
+from lanebench.compare.store import (finished_records, forget, read_runs, remove_stale_temporaries, write_run,
+                                     write_summary)
+from lanebench.compare.suite import RunSpec, Suite, SuiteError
+from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
 
 
-def run_one(spec: RunSpec) -> tuple[dict, object]:
+def _build(spec: dict):
+    """The controller of a resolved controller spec (``kind`` and its config keys)."""
+    return controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"})
+
+
+def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     """Run one spec; return its record and trace (None if the controller could not be built).
 
+    code: the run's code fingerprint (``provenance.fingerprint``) as ``run_suite`` computed it before the
+        workers started (default: computed here). Spawned and Dask workers import the code again, so a
+        file edited meanwhile leaves a fingerprint older than the code that ran: the run is redone next
+        time, never kept as current.
     A controller that fails to build or to run is a status in the record, never an exception.
     """
     record = {"run_id": spec.run_id, "suite": spec.suite, "scenario_id": spec.scenario_id,
               "controller_id": spec.controller_id, "seed": spec.seed, "case": spec.case,
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
-    scenario = build_scenario(spec.scenario)
+    scenario = Scenario.from_spec(spec.scenario)
     record["mismatch"] = {"actuator_gain": list(scenario.actuator_gain), "input_delay": scenario.input_delay}
-    params = {k: v for k, v in spec.controller.items() if k != "kind"}
     trace = None
     try:
-        controller = controllers.make(spec.controller["kind"], **params)
+        controller = _build(spec.controller)
+        record["fingerprint"] = code if code is not None else fingerprint(controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
     else:
@@ -51,15 +65,14 @@ def run_one(spec: RunSpec) -> tuple[dict, object]:
     return record, trace
 
 
-def execute(spec: RunSpec, out: Path | None = None) -> dict:
+def execute(spec: RunSpec, out: Path | None = None, code: dict | None = None) -> dict:
     """Run one spec; store it under ``out`` if given (trace, then record); return its record."""
-    record, trace = run_one(spec)
+    record, trace = run_one(spec, code)
     if out is not None:
         write_run(Path(out), record, trace)
     return record
 
 
-SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 DASK_CONNECT_TIMEOUT = "10s"  # to reach a remote scheduler
 DASK_INSTALL_HINT = 'dask is not installed: pip install "lanebench[dask]" (or pip install "dask[distributed]")'
 
@@ -74,8 +87,8 @@ def _single_threaded_children():
 
     Set in this process's environment while workers start, since BLAS reads it at import.
     """
-    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-    os.environ.update(SINGLE_THREAD_ENV)
+    saved = {k: os.environ.get(k) for k in lanebench.SINGLE_THREAD_ENV}
+    os.environ.update(lanebench.SINGLE_THREAD_ENV)
     try:
         yield
     finally:
@@ -103,22 +116,36 @@ def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
     return [r for r in runs if {r.controller_id, r.scenario_id, r.run_id} & wanted]
 
 
-def _remove_stale_temporaries(out: Path) -> None:
-    """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
-    for folder in (out / "runs", out / "traces"):
-        for tmp in folder.glob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
+def current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
+    """The code fingerprint of each controller row as the code stands now (None: it cannot be built)."""
+    code = {}
+    for r in runs:
+        if r.controller_id not in code:
+            try:
+                code[r.controller_id] = fingerprint(_build(r.controller))
+            except Exception:  # the run will record the failure as its status
+                code[r.controller_id] = None
+    return code
 
 
-def _forget(out: Path, run_ids: Iterable[str]) -> None:
-    for rid in run_ids:
-        (out / "runs" / f"{rid}.json").unlink(missing_ok=True)
-        (out / "traces" / f"{rid}.npz").unlink(missing_ok=True)
+def stale(stored: dict | None, current: dict | None) -> str | None:
+    return "the controller cannot be built now" if current is None else stale_reason(stored, current)
+
+
+def _stale_message(stale: dict[str, str]) -> str:
+    reasons = Counter(stale.values())
+    n = len(stale)
+    return (f"rerunning {n} finished run{'s' * (n != 1)} whose code fingerprint does not match the current code: "
+            + "; ".join(f"{reason} ({count})" for reason, count in reasons.most_common()))
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=3)
 
 
 def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterable[str] | None = None,
               fresh: bool = False, progress: Callable[[int, int], None] | None = None,
-              dask: str | None = None) -> list[dict]:
+              dask: str | None = None, notify: Callable[[str], None] | None = None) -> list[dict]:
     """Run every (selected) run of ``suite`` into ``out``; return the records in suite order.
 
     jobs: worker processes (default: all cores, at most one per run; 1 runs serially in this process);
@@ -127,18 +154,25 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
         workers send record and trace back and this process writes them, so no shared disk is needed.
     fresh: delete the selected runs' earlier results first and rerun them.
     progress: called as progress(done, total) at the start and after each run.
+    notify: called with one line saying how many finished runs are rerun because their code fingerprint
+        (``provenance``) differs from the current code, and why (default: ``warnings.warn``).
     Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
     finished ones (errored runs are rerun). KeyboardInterrupt cancels the queued runs and propagates;
     in a process pool the runs in flight finish and are stored first, on Dask they are cancelled.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _remove_stale_temporaries(out)
+    remove_stale_temporaries(out)
     runs = select(suite.runs(), only)
     if fresh:
-        _forget(out, (r.run_id for r in runs))
-    done = finished_ids(out)
-    todo = [r for r in runs if r.run_id not in done]
+        forget(out, (r.run_id for r in runs))
+    code = current_code(runs)
+    done = finished_records(out)
+    stale = {r.run_id: reason for r in runs if r.run_id in done
+             and (reason := stale(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
+    if stale:
+        (notify or _warn)(_stale_message(stale))
+    todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
     total, count = len(runs), len(runs) - len(todo)
     if progress:
         progress(count, total)
@@ -151,7 +185,7 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
 
     if todo:
         with executor(jobs, dask, len(todo)) as run:
-            run(todo, out, finished)
+            run(todo, out, finished, code)
     by_id = {r["run_id"]: r for r in read_runs(out)}
     records = [by_id[r.run_id] for r in runs if r.run_id in by_id]
     ours = {r["run_id"] for r in records}
@@ -159,42 +193,42 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     return records
 
 
-Batch = Callable[[list[RunSpec], Path, Callable[[], None]], None]
+Batch = Callable[[list[RunSpec], Path, Callable[[], None], dict], None]
 
 
 @contextlib.contextmanager
 def executor(jobs: int | None = None, dask: str | None = None, size: int | None = None) -> Iterator[Batch]:
-    """A way to run batches of runs, open until the block ends: ``run(todo, out, finished)`` runs and
-    stores every spec of ``todo`` and calls ``finished()`` after each. Serial, a process pool of
-    min(jobs or all cores, size) workers, or Dask (see ``run_suite``); the pool or cluster is started
-    once and serves every batch (falsification sends one batch per generation)."""
+    """A way to run batches of runs, open until the block ends: ``run(todo, out, finished, code)`` runs
+    and stores every spec of ``todo`` (``code``: the fingerprint of each controller id, ``current_code``)
+    and calls ``finished()`` after each. Serial, a process pool of min(jobs or all cores, size) workers,
+    or Dask (see ``run_suite``); the pool or cluster is started once and serves every batch
+    (falsification sends one batch per generation)."""
     workers = max(1, min(jobs or os.cpu_count() or 1, size or os.cpu_count() or 1))
     if dask is not None:
         with _dask_client(dask, jobs) as client:
-            yield lambda todo, out, finished: _run_dask(client, todo, out, finished)
+            yield lambda todo, out, finished, code: _run_dask(client, todo, out, finished, code)
     elif workers == 1:
-        import lanebench
         if not lanebench.BLAS_SINGLE_THREADED:
             warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
                           "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
                           stacklevel=3)
 
-        def serial(todo, out, finished):
+        def serial(todo, out, finished, code):
             for spec in todo:
-                execute(spec, out)
+                execute(spec, out, code[spec.controller_id])
                 finished()
         yield serial
     else:
         with _pool(workers) as pool:
-            yield lambda todo, out, finished: _run_pool(pool, todo, out, finished)
+            yield lambda todo, out, finished, code: _run_pool(pool, todo, out, finished, code)
 
 
 def _pool_context():
     """Forked workers where the platform has fork and this process runs no other thread: they start
-    with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
-    about 2 s each). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
+    with the controller modules the suite load imported, casadi and osqp included (spawned ones
+    re-import them; python-control, imported by the first Riccati solve, is imported by each worker
+    either way). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
     get one BLAS thread from the environment."""
-    import lanebench
     if ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
             and lanebench.BLAS_SINGLE_THREADED):  # forked workers inherit the parent's BLAS threads
         return multiprocessing.get_context("fork")
@@ -213,8 +247,9 @@ def _pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
             pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_pool(pool: ProcessPoolExecutor, todo: list[RunSpec], out: Path, finished: Callable[[], None]) -> None:
-    pending = {pool.submit(execute, spec, out) for spec in todo}
+def _run_pool(pool: ProcessPoolExecutor, todo: list[RunSpec], out: Path, finished: Callable[[], None],
+              code: dict) -> None:
+    pending = {pool.submit(execute, spec, out, code[spec.controller_id]) for spec in todo}
     try:
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -267,12 +302,13 @@ def _dask_client(address: str, jobs: int | None):
         yield client
 
 
-def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], None]) -> None:
+def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], None], code: dict) -> None:
     """Workers return (record, trace); this process stores each as it arrives and drops it, so
     memory stays flat however many runs there are."""
     from distributed import as_completed
 
-    futures = [client.submit(run_one, spec, key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
+    futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
+               for spec in todo]
     try:
         for fut in as_completed(futures):
             record, trace = fut.result()

@@ -5,30 +5,40 @@ Markdown and LaTeX are formatted here (a few lines, no extra dependency); CSV vi
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from lanebench.plants.errors import LanebenchError
+from lanebench.compare.metrics import METRIC, SUMMARY_METRICS
+from lanebench.compare.store import read_runs, summary_path
+from lanebench.plants.errors import LanebenchError, UnknownNameError
 
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
                    "updates", "reduction_pct", "compute_p50_ms", "compute_total_s")
 FORMATS = ("md", "csv", "latex")
-LABELS = {"violated": "violation rate", "time_outside": "time out [s]", "max_excursion": "max exc. [m]",
-          "min_margin": "min margin [m]", "rms_pos": "RMS pos [m]", "final_pos": "final pos [m]",
-          "rms_heading": "RMS heading [rad]", "J_quad": "J_quad", "J_paper": "J_paper", "updates": "updates",
-          "reduction_pct": "reduction [%]", "compute_p50_ms": "p50 update [ms]",
-          "compute_p95_ms": "p95 update [ms]", "compute_total_s": "compute [s]",
-          "saturated_frac": "saturated", "min_interevent": "min gap [s]"}
 
 
 def load_summary(out: Path) -> pd.DataFrame:
-    path = Path(out) / "summary.csv"
+    path = summary_path(out)
     if not path.is_file():
         raise LanebenchError(f"{path}: no summary.csv (is {out} a lanebench results folder?)")
     return pd.read_csv(path)
+
+
+def load_results(out: Path) -> pd.DataFrame:
+    """A results folder as a DataFrame, one row per run: summary.csv's columns (run_id, suite, scenario,
+    controller, seed, status, the metrics) plus each run's ``case``, ``replicate`` and drawn sweep values
+    ``draw.<axis>`` (a drawn reference as its JSON text). ``stats.describe`` and ``stats.paired`` take it."""
+    summary = load_summary(out)
+    extra = [{"run_id": r["run_id"], "case": r.get("case", 0), "replicate": r.get("replicate", 0),
+              **{f"draw.{axis}": json.dumps(v, sort_keys=True) if isinstance(v, dict) else v
+                 for axis, v in r.get("draw", {}).items()}} for r in read_runs(out)]
+    if not extra:
+        return summary
+    return summary.merge(pd.DataFrame(extra), on="run_id", how="left")
 
 
 def numeric(col: pd.Series) -> np.ndarray:
@@ -38,16 +48,16 @@ def numeric(col: pd.Series) -> np.ndarray:
 
 
 def check_metrics(summary: pd.DataFrame, metrics) -> None:
-    """Raise LanebenchError naming the first metric that is not a summary column."""
+    """Raise UnknownNameError (a LanebenchError) naming the first metric that is not a summary column."""
     unknown = [m for m in metrics if m not in summary.columns]
     if unknown:
-        raise LanebenchError(f"unknown metric {unknown[0]!r}; known: {', '.join(summary.columns[6:])}")
+        raise UnknownNameError("metric", unknown[0], list(SUMMARY_METRICS))
 
 
 def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
     """Median of each metric over the ok and diverged runs of each (scenario, controller), in first-seen order.
 
-    ``violated`` becomes the fraction of runs that left the lane; ``runs`` counts all runs and
+    A rate metric (``violated``) becomes the fraction of runs; ``runs`` counts all runs and
     ``failed`` those whose status is not ok.
     """
     check_metrics(summary, metrics)
@@ -58,7 +68,7 @@ def comparison(summary: pd.DataFrame, metrics=DEFAULT_METRICS) -> pd.DataFrame:
                "failed": int((group["status"] != "ok").sum())}
         for m in metrics:
             col = pd.Series(numeric(done[m]))
-            row[m] = col.mean() if m == "violated" else col.median()
+            row[m] = col.mean() if METRIC[m].rate else col.median()
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -81,7 +91,7 @@ def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = Non
     in bold (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV)."""
     if fmt == "csv":
         return table.to_csv(index=False)
-    header = [LABELS.get(c, c) for c in table.columns]
+    header = [METRIC[c].header if c in METRIC else c for c in table.columns]
     body = [[format_cell(v) for v in row] for row in table.itertuples(index=False)]
     marks = bold.to_numpy(dtype=bool) if bold is not None else None
     if fmt == "md":

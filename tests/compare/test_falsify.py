@@ -14,7 +14,7 @@ import pytest
 from lanebench.compare import falsify as fz
 from lanebench.compare.cli import main
 from lanebench.compare.report import write_report
-from lanebench.compare.stats import TIMING_METRICS
+from lanebench.compare.metrics import TIMING
 from lanebench.compare.store import read_record
 from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Controller
@@ -105,7 +105,7 @@ def test_same_seed_same_search_and_counterexample_reproduces(planted, tmp_path):
     assert main(["run", str(toml), "--out", str(tmp_path / "rerun"), "--jobs", "1"]) == 0
     original = read_record(tmp_path / "a", a.run_ids[a.best])
     rerun = read_record(tmp_path / "rerun", a.run_ids[a.best])  # the same run id, so the same resolved config
-    strip = lambda m: {k: v for k, v in m.items() if k not in TIMING_METRICS}  # noqa: E731
+    strip = lambda m: {k: v for k, v in m.items() if k not in TIMING}  # noqa: E731
     assert rerun["metrics"]["min_margin"] == a.best_margin < 0
     assert strip(rerun["metrics"]) == strip(original["metrics"])
     assert rerun["scenario"] == original["scenario"] and rerun["seed"] == original["seed"]

@@ -4,8 +4,8 @@ import shlex
 
 import pandas as pd
 
-from lanebench.compare import cli
-from lanebench.compare.stats import TIMING_METRICS
+from lanebench.compare import cli, provenance
+from lanebench.compare.metrics import TIMING
 from suite_text import suite_toml
 
 SUITE = suite_toml("rep", """
@@ -30,13 +30,15 @@ def test_report_has_tables_figures_provenance_and_a_working_command(tmp_path, ca
     for fig in ("figures/margin.png", "figures/pareto.png", "figures/margin.pdf"):
         assert fig in text and (out / fig).is_file()
     assert "runs: 6 (ok: 6)" in text
+    source = provenance.lanebench_fingerprint()["source_sha256"]
+    assert f"- lanebench sources (SHA-256 in the code fingerprint) `{source}`: 6 runs" in text
     command = text.split("```sh\n")[1].splitlines()[0]
     argv = shlex.split(command)
     assert argv[:2] == ["lanebench", "run"]
     argv[argv.index("--out") + 1] = str(tmp_path / "again")
     capsys.readouterr()
     assert cli.main(argv[1:]) == 0
-    cols = lambda d: pd.read_csv(d / "summary.csv").drop(columns=sorted(TIMING_METRICS))  # noqa: E731
+    cols = lambda d: pd.read_csv(d / "summary.csv").drop(columns=sorted(TIMING))  # noqa: E731
     pd.testing.assert_frame_equal(cols(out), cols(tmp_path / "again"))
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lanebench.compare.simulate import simulate
-from lanebench.compare.suite import build_scenario, load_suite, scenario_spec
+from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Controller
 from lanebench.plants import ConfigError, Ellipse, Limits, Scenario, Unicycle
 from suite_text import suite_toml
@@ -52,7 +52,7 @@ def test_nominal_plant_is_bitwise_what_it_was():
         x = Unicycle.step(*x, min(0.5 + 0.1 * k, 1.0) + 0.1, 0.3 - 0.2 * k - 0.2, 0.001)
         states.append(x)
     np.testing.assert_array_equal(plain.x, np.array(states))
-    spec = scenario_spec(scenario())
+    spec = scenario().to_spec()
     assert "actuator_gain" not in spec and "input_delay" not in spec  # old specs (and run ids) unchanged
 
 
@@ -70,9 +70,9 @@ def test_bad_mismatch_is_named(kw, field):
 def test_one_knot_is_the_constant_and_specs_round_trip():
     assert scenario(disturbance=[[0.1, 0.2]]).disturbance == (0.1, 0.2)
     s = scenario(disturbance=[[0.1, 0.2], [0.3, 0.4]], actuator_gain=[0.9, 1.1], input_delay=3)
-    spec = scenario_spec(s)
+    spec = s.to_spec()
     assert spec["disturbance"] == [[0.1, 0.2], [0.3, 0.4]] and spec["input_delay"] == 3
-    assert build_scenario(spec) == s
+    assert Scenario.from_spec(spec) == s
 
 
 def test_sweep_axes_build_the_profile_and_the_mismatch(tmp_path):

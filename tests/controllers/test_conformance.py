@@ -3,7 +3,7 @@
 import pytest
 
 from lanebench import controllers
-from lanebench.controllers.testing import ConformanceError, check_controller
+from lanebench.compare.testing import ConformanceError, check_controller
 
 NAMES = sorted(controllers.available())
 
@@ -13,25 +13,25 @@ def test_every_registered_controller_conforms(name):
     check_controller(controllers.get(name))
 
 
+def _controller(name: str, update) -> type:
+    """A parameterless Controller subclass whose update is ``update(self, t, x)``."""
+    return type(name.title(), (controllers.Controller,), {"name": name, "update": update})
+
+
 def test_kit_catches_a_controller_that_ignores_its_seed():
     import numpy as np
-    from dataclasses import dataclass
 
-    class Noisy(controllers.Controller):
-        name = "noisy"
-
-        @dataclass(frozen=True)
-        class Config:
-            pass
-
-        def update(self, t, x):
-            return np.random.default_rng().normal(size=2)  # not self.rng: not reproducible
-
+    noisy = _controller("noisy", lambda self, t, x: np.random.default_rng().normal(size=2))  # not self.rng
     with pytest.raises(ConformanceError, match="same seed"):
-        check_controller(Noisy)
+        check_controller(noisy)
 
 
 def test_example_plugin_is_installed_and_found_through_its_entry_point():
     entry = controllers.available().get("kanayama")
     assert entry is not None, "install the example plugin: pip install ./examples/kanayama_plugin (see README)"
     assert entry.source == "plugin:lanebench-kanayama"
+
+
+def test_kit_rejects_an_input_of_the_wrong_shape_through_the_engine():
+    with pytest.raises(ConformanceError, match="status 'error'.*expected \\(v, w\\)"):
+        check_controller(_controller("three", lambda self, t, x: (1.0, 0.0, 0.0)))
