@@ -18,7 +18,8 @@ The controller rows are those of the shipped robustness.toml and paper.toml.
 Every run uses --horizon seconds (short, so the benchmark fits a small shared machine; the
 violations of these boxes happen in the initial transient) at dt = 1 ms.
 
-    python bench/bench_falsify.py [--seeds 10] [--budget 200] [--horizon 2] [--scale 0.5] [--jobs 2] [--out DIR]
+    python bench/bench_falsify.py [--seeds 10] [--budget 100] [--horizon 1.5] [--scale 0.1] [--offset 0.7]
+        [--heading 0.25] [--paper-budget 30] [--jobs 2] [--out DIR]
 """
 
 from __future__ import annotations
@@ -97,12 +98,12 @@ def median_or_censored(values: list, budget: int) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=10)
-    p.add_argument("--budget", type=int, default=200)
-    p.add_argument("--horizon", type=float, default=2.0)
+    p.add_argument("--budget", type=int, default=100)
+    p.add_argument("--horizon", type=float, default=1.5)
     p.add_argument("--scale", type=float, default=0.1, help="disturbance_scale range (-S, S) of the rare case")
     p.add_argument("--offset", type=float, default=0.7, help="offset range (-O, O) of the rare case [r_hw]")
     p.add_argument("--heading", type=float, default=0.25, help="heading range (-H, H) of the rare case [rad]")
-    p.add_argument("--paper-budget", type=int, default=40)
+    p.add_argument("--paper-budget", type=int, default=30)
     p.add_argument("--jobs", type=int, default=os.cpu_count())
     p.add_argument("--out", type=Path, default=Path("bench-results/falsify"))
     p.add_argument("--skip", nargs="*", default=[], choices=("rare", "guarantee", "paper"))
