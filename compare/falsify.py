@@ -447,7 +447,7 @@ def command_line(suite_path: str, out: Path, **options) -> str:
     """The ``lanebench falsify`` command of these options (for falsify.json and the report)."""
     cmd = ["lanebench", "falsify", suite_path, "--out", str(out)]
     for name, value in options.items():
-        if value not in (None, False, []):
+        if value is not None and value is not False and value != []:  # seed 0 is written
             flag = "--" + name.replace("_", "-")
             cmd += [flag] if value is True else [flag, *map(str, value if isinstance(value, list) else [value])]
     return " ".join(shlex.quote(c) for c in cmd)
