@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from lanebench.compare import plots
-from lanebench.compare.runner import Batch, current_code, executor, stale
+from lanebench.compare.runner import Batch, current_code, executor, stale_because
 from lanebench.compare.store import atomic_write, json_bytes, read_record, read_runs, write_summary
 from lanebench.compare.suite import PROFILE_AXES, RunSpec, Suite, SuiteError, draw_spec, load_suite
 from lanebench.compare.tables import render
@@ -223,7 +223,7 @@ def _evaluator(suite: Suite, box: SearchBox, controller_id: str, controller: dic
         for spec in specs:
             record = read_record(out, spec.run_id)
             if (record is None or record.get("status") == "error"
-                    or stale(record.get("fingerprint"), code[controller_id]) is not None):
+                    or stale_because(record.get("fingerprint"), code[controller_id]) is not None):
                 todo.setdefault(spec.run_id, spec)
             else:
                 finished()

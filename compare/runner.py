@@ -128,7 +128,8 @@ def current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
     return code
 
 
-def stale(stored: dict | None, current: dict | None) -> str | None:
+def stale_because(stored: dict | None, current: dict | None) -> str | None:
+    """Why a stored run with fingerprint ``stored`` must be rerun under the ``current`` code (None: it is current)."""
     return "the controller cannot be built now" if current is None else stale_reason(stored, current)
 
 
@@ -169,7 +170,7 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     code = current_code(runs)
     done = finished_records(out)
     stale = {r.run_id: reason for r in runs if r.run_id in done
-             and (reason := stale(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
+             and (reason := stale_because(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
     if stale:
         (notify or _warn)(_stale_message(stale))
     todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
