@@ -5,7 +5,7 @@ Optimal control problem solved at each update time t (N intervals of length Delt
   min  Delta sum_k<N [e_k' Q e_k + (u_k - u_ss,k)' R (u_k - u_ss,k)] + e_N' P_N e_N + rho sum_k<=N s_k
   s.t. x_0 = x(t),  x_{k+1} = F(x_k, u_k)                         (RK4, M substeps of Delta / M)
        u_min <= u_k <= u_max                                        (eq. 13)
-       |e_lat(x_k, k)| <= r_hw - margin + s_k, s_k >= 0, k = 1..N  (lane "soft"; "hard": s_k = 0)
+       lane rows (below), with slack s_k >= 0 (lane "soft") or s_k = 0 (lane "hard")
 
 - e_k = (R(th_d,k)'(p_k - p_d,k), 2 sin((th_k - th_d,k) / 2)): the reference-frame error of lqr.py with the
   heading entry in a smooth wrapped form, so that Q_33 e_3^2 = Q_33 2 (1 - cos e_th) and e_3 = e_th + O(e_th^3).
@@ -14,26 +14,52 @@ Optimal control problem solved at each update time t (N intervals of length Delt
 - P_N: the continuous-time LQR Riccati solution of the linearised error model (lqr.error_model) at
   u_ss(t + N Delta), scheduled over one reference period and interpolated; the stage cost is Delta times
   the integrand, so P_N is the consistent cost-to-go.
-- Lane offset in the NLP is the paper-mode offset with respect to the predicted reference point:
-  e_lat,k = n(th_d,k)'(p_k - p_d,k), i.e. e_k[1], linear in the decision variables (th_d,k is a
-  parameter), so its multipliers add nothing to the Lagrangian Hessian. The constraint acts on every
-  predicted state x_1..x_N; a soft lane also softens x_0 (measured: its slack is a constant cost) to keep
-  every stage alike. The metrics judge safety on the geometric lane regardless.
+
+Lane rows, ``lane_offset = "geometric"`` (default): a constraint on the distance to the path. For any path
+point c with unit tangent t and normal n, and a point p with a = t'(p - c), b = n'(p - c),
+
+  dist(p, path) <= |p - c(s + a)| <= |b| + kappa a^2 / 2                                   (L1)
+
+(arc length a from c; kappa = 1 / min radius of curvature of the path). Row on x_k, k = 1..N, with the
+frame (c_k, t_k) a parameter: |b_k| + kappa a_k^2 / 2 <= B_k - s_k (two smooth rows, one per side). The
+frames are re-projected at every solve: stage 1 at the closest point of the measured p(t) (``Reference.foot``),
+stages k >= 2 at one Gauss-Newton projection step of the previous plan's predicted p_{k+j} (shifted by j
+intervals) from its previous frame; after a cold start the problem is solved a second time with the frames
+of its own plan. Between samples (input u_k held for Delta) the signed distance d obeys
+|d''| <= |v w| + v^2 kappa / (1 - kappa r_hw), so along the interval |d| exceeds its larger end value by at
+most mu(u_k) = Delta^2 / 8 (kappa / (1 - kappa r_hw) v^2 + (v^2 + w^2) / 2); rows on every input:
+mu(u_k) <= M_k - s_k with M_k = r_hw - max(B_k, B_{k+1}), B_0 = |d(p(t))|. Bounds: R = r_hw - lane_margin
+(the margin covers model error, noise and disturbance, not (L1) or the inter-sample motion, which the rows
+carry themselves); B_1 = max(R, |d(p(t))|) so that a start in the margin band is feasible, relaxed back to
+R linearly over ``lane_recovery`` seconds along the horizon. With a hard lane, u = 0 in the box, an exact
+model and no noise, the plan u_0 keeps the robot in the lane over [t, t + Delta] and stopping (u_k = 0) is
+always feasible for stage 1 and the input rows. The lane must satisfy r_hw < min radius (Lane checks it) and
+the closest-point map must be unique along each interval (not at a figure-eight's crossing, where the lane
+is wider than r_hw anyway).
+
+Lane rows, ``lane_offset = "paper"``: the paper-mode offset with respect to the predicted reference point,
+e_lat,k = n(th_d,k)'(p_k - p_d,k), i.e. e_k[1], |e_lat,k| <= r_hw - lane_margin + s_k, linear in the
+decision variables; a soft lane also softens x_0 to keep every stage alike, a hard lane acts on x_1..x_N.
+This is not the distance to the path: a robot that lags the reference along a curve can leave the lane
+while this offset sits at its bound. The metrics judge safety on the geometric lane regardless.
 
 The NLP is built once per ``reset`` with every time-varying quantity in one parameter vector
-p = (x(t), zeta_d,0..N, u_ss,0..N-1, P_N upper triangle). Each update starts from the previous primal
-and dual solution shifted by j = round((t - t_prev) / Delta) intervals (j = 1 at the default 20 Hz), or
-cold from the reference when there is none or j >= N; all solver arguments are casadi DM.
+p = (x(t), zeta_d,0..N, u_ss,0..N-1, P_N upper triangle[, geometric lane: (c_k, t_k, B_k) for k = 1..N,
+M_0..M_N-1]). Each update starts from the previous primal and dual solution shifted by
+j = round((t - t_prev) / Delta) intervals (j = 1 at the default 20 Hz), or cold from the reference when there
+is none or j >= N; all solver arguments are casadi DM.
 
 Failure handling: a solve fails when ``stats()['success']`` is false (its ``return_status`` is counted),
 when the parameter vector is not finite (status ``nan_parameter``, not sent to the solver), when the
 solver raises (``exception``) or returns a non-finite point (``nonfinite_solution``). Then the last
 successful plan is applied at its index floor((t - t_plan) / Delta) while that is below N, and after
-that the fallback (``brake``: the input box's point nearest (0, 0); ``feedforward``: u_ss(t)); the warm
-start is reset to the reference (u = u_ss, zero multipliers). A solver call longer than Delta [s] wall
-time counts as a deadline miss. ``diagnostics()`` has the counts (solves, failures, plan_steps,
-fallbacks, deadline_misses), ``status.<return_status>`` counts, the mean iterations, the solver call's
-p50 and max [ms] and, for a soft lane, the largest slack on a predicted state [m].
+that the fallback (``brake``: the input box's point nearest (0, 0); ``feedforward``: u_ss(t)); with a lane,
+u_ss(t) is applied only if it passes the rows of stages 0 and 1 (mu(u_ss) <= M_0, |d(F(x, u_ss))| <= B_1,
+exact closest point), else the brake (counted in ``fallback_brakes``). The warm start is reset to the
+reference (u = u_ss, zero multipliers). A solver call longer than Delta [s] wall time counts as a deadline
+miss. ``diagnostics()`` has the counts (solves, failures, plan_steps, fallbacks, fallback_brakes,
+deadline_misses, lane_relaxed: updates with |d(p(t))| > R), ``status.<return_status>`` counts, the mean
+iterations, the solver call's p50 and max [ms] and, for a soft lane, the largest slack [m].
 
 Solvers: ``sqp`` = sqpmethod with qrqp, by default with a Gauss-Newton Hessian (the cost's squares
 only: positive semidefinite, so qrqp never sees an indefinite QP; with the exact Hessian large lane
@@ -101,9 +127,12 @@ class OCP:
     w_labels[i] = (kind, component, stage) of w[i]: ("x", 0..2, 0..N), ("u", 0..1, 0..N-1) and, for a
     soft lane, ("s", 0, 0..N). Stage order: x_k, u_k, s_k, then x_N, s_N.
     g_labels: ("init", 0..2, 0) for x_0 - x(t); ("gap", 0..2, k) for x_{k+1} - F(x_k, u_k);
-    ("lane", row, k) for the lane rows on x_k. Stage order: gap_k, (init,) lane_k, and lane_N last:
-    the order fatrop's structure detection accepts (dynamics first, then the stage's path rows).
-    Layout of p: x(t) (3), zeta_d,0..N (3 (N + 1)), u_ss,0..N-1 (2 N), P_N upper triangle (6).
+    ("lane", row, k) for the lane rows on x_k; ("arc", 0, k) for the inter-sample row on u_k (geometric).
+    Stage order: gap_k, (init,) arc_k, lane_k, and lane_N last: the order fatrop's structure detection
+    accepts (dynamics first, then the stage's path rows).
+    Layout of p: x(t) (3), zeta_d,0..N (3 (N + 1)), u_ss,0..N-1 (2 N), P_N upper triangle (6); geometric
+    lane: (c_x, c_y, t_x, t_y, B_k) for k = 1..N (5 N), then M_0..M_N-1 (N). ``lane_at`` is the offset of
+    the lane block in p.
     """
 
     nlp: dict
@@ -115,13 +144,14 @@ class OCP:
     lbg: np.ndarray
     ubg: np.ndarray
     gauss_newton: ca.Function  # sum of 2 J_r' W J_r over the cost's squares: a PSD Lagrangian Hessian
+    np: int  # length of the parameter vector
 
     @property
     def nw(self) -> int:
         return len(self.w_labels)
 
     @property
-    def np(self) -> int:
+    def lane_at(self) -> int:
         return 3 + 3 * (self.N + 1) + 2 * self.N + 6
 
     def where(self, kind: str) -> np.ndarray:
@@ -131,14 +161,33 @@ class OCP:
         return np.array([n for _, _, n in rows]).reshape(stages, -1)
 
 
+def lane_distance_bound(p, frame, kappa: float):
+    """(|b| + kappa a^2 / 2 as its two sides (b + q, -b + q)) of eq. (L1) for the point p against the path
+    frame (c_x, c_y, t_x, t_y); works on floats, numpy arrays and casadi expressions."""
+    dx, dy = p[0] - frame[0], p[1] - frame[1]
+    a, b = frame[2] * dx + frame[3] * dy, -frame[3] * dx + frame[2] * dy
+    q = 0.5 * kappa * a * a
+    return b + q, q - b
+
+
+def interval_bulge(u, delta: float, kappa: float, r_hw: float):
+    """mu(u) [m]: the most |d| can exceed its larger end value over one interval delta [s] with u held."""
+    return delta * delta / 8.0 * ((kappa / (1.0 - kappa * r_hw) + 0.5) * u[0] * u[0] + 0.5 * u[1] * u[1])
+
+
 def transcribe(N: int, delta: float, substeps: int, Q, R, lower, upper, lane: str = "off",
-               bound: float = math.inf, slack_weight: float = 1e3) -> OCP:
+               bound: float = math.inf, slack_weight: float = 1e3, lane_offset: str = "geometric",
+               kappa: float = 0.0, r_hw: float = math.inf) -> OCP:
     """Multiple-shooting transcription (module docstring). lower/upper: input box [m/s, rad/s];
-    lane: off | soft | hard; bound: r_hw - margin [m]; slack_weight: rho of the L1 slack [1/m]."""
+    lane: off | soft | hard; bound: r_hw - margin [m] (paper offset; the geometric bounds are parameters);
+    slack_weight: rho of the L1 slack [1/m]; lane_offset: geometric | paper; kappa: the path's maximum
+    curvature [1/m] and r_hw: the lane half-width [m] (geometric)."""
     F = discrete_model(delta, substeps)
     Q, R = ca.DM(np.asarray(Q, dtype=float)), ca.DM(np.asarray(R, dtype=float))
     soft = lane == "soft"
-    p = ca.SX.sym("p", 3 + 3 * (N + 1) + 2 * N + 6)
+    geometric = lane != "off" and lane_offset == "geometric"
+    o_lane = 3 + 3 * (N + 1) + 2 * N + 6
+    p = ca.SX.sym("p", o_lane + (6 * N if geometric else 0))
     ref = [p[3 + 3 * k:6 + 3 * k] for k in range(N + 1)]
     o = 3 + 3 * (N + 1)
     w, w_labels, lbx, ubx = [], [], [], []
@@ -159,11 +208,23 @@ def transcribe(N: int, delta: float, substeps: int, Q, R, lower, upper, lane: st
         lbg.extend(lo)
         ubg.extend(hi)
 
-    def lane_rows(k, x, s):
+    def lane_rows(k, x, u, s):
+        if soft:
+            J.append(slack_weight * s)
+        slack = s if soft else 0.0
+        if geometric:
+            if u is not None:  # inter-sample row on u_k: mu(u_k) <= M_k
+                M_k = p[o_lane + 5 * N + k]
+                row("arc", k, M_k - interval_bulge(u, delta, kappa, r_hw) + slack, [0.0], [math.inf])
+            if k > 0:  # distance row on x_k: |b_k| + kappa a_k^2 / 2 <= B_k
+                lp = p[o_lane + 5 * (k - 1):o_lane + 5 * k]
+                left, right = lane_distance_bound(x, lp[0:4], kappa)
+                row("lane", k, ca.vertcat(lp[4] - left + slack, lp[4] - right + slack), [0.0, 0.0],
+                    [math.inf, math.inf])
+            return
         e_lat = tracking_error(x, ref[k])[1]  # linear in x: theta_d,k is a parameter
         if soft:
             row("lane", k, ca.vertcat(e_lat - s, e_lat + s), [-math.inf, -bound], [bound, math.inf])
-            J.append(slack_weight * s)
         elif lane == "hard" and k > 0:  # x_0 is measured: a hard row on it could only be infeasible
             row("lane", k, e_lat, [-bound], [bound])
 
@@ -179,9 +240,9 @@ def transcribe(N: int, delta: float, substeps: int, Q, R, lower, upper, lane: st
         row("gap", k, x_next - F(x, u), zero, zero)
         if k == 0:
             row("init", 0, x - p[0:3], zero, zero)
-        lane_rows(k, x, s)
+        lane_rows(k, x, u, s)
         x = x_next
-    lane_rows(N, x, var("s", N, 1, [0.0], [math.inf]) if soft else None)
+    lane_rows(N, x, None, var("s", N, 1, [0.0], [math.inf]) if soft else None)
     e, P_N = tracking_error(x, ref[N]), terminal_weight(p[o + 2 * N:o + 2 * N + 6])
     J.append(ca.bilin(P_N, e, e))
     squares.append((e, P_N))
@@ -194,7 +255,7 @@ def transcribe(N: int, delta: float, substeps: int, Q, R, lower, upper, lane: st
     gauss_newton = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [lam_f * H],
                                ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     return OCP({"x": w, "p": p, "f": sum(J), "g": g}, N, tuple(w_labels), tuple(g_labels),
-               np.array(lbx), np.array(ubx), np.array(lbg), np.array(ubg), gauss_newton)
+               np.array(lbx), np.array(ubx), np.array(lbg), np.array(ubg), gauss_newton, p.numel())
 
 
 def make_solver(ocp: OCP, solver: str, max_iter: int, tol: float, hessian: str = "exact") -> ca.Function:
@@ -244,7 +305,9 @@ class NMPC(Controller):
     @dataclass(frozen=True)
     class Config:
         """N: intervals; delta: interval [s]; substeps: RK4 steps per interval (M); Q, R: weights (3x3 PSD,
-        2x2 PD); lane: off | soft (L1 slack) | hard; lane_margin: tightening of r_hw [m];
+        2x2 PD); lane: off | soft (L1 slack) | hard; lane_offset: geometric (distance to the path) |
+        paper (offset from the reference point of the same instant); lane_margin: tightening of r_hw [m];
+        lane_recovery: horizon time [s] over which a start in the margin band is brought back to r_hw - margin;
         slack_weight: rho [1/m]; solver: sqp | ipopt | fatrop; hessian: exact | gauss_newton, None = the
         solver's default (sqp: gauss_newton, ipopt and fatrop: exact);
         max_iter, tol: solver limits;
@@ -256,7 +319,9 @@ class NMPC(Controller):
         Q: tuple[tuple[float, ...], ...] = IDENTITY3
         R: tuple[tuple[float, ...], ...] = IDENTITY2
         lane: Literal["off", "soft", "hard"] = "off"
+        lane_offset: Literal["geometric", "paper"] = "geometric"
         lane_margin: float = 0.02
+        lane_recovery: float = 0.25
         slack_weight: float = 1000.0
         solver: Literal["sqp", "ipopt", "fatrop"] = "sqp"
         hessian: Optional[Literal["exact", "gauss_newton"]] = None
@@ -275,8 +340,9 @@ class NMPC(Controller):
                     raise ConfigError(name, getattr(self, name), "must be positive")
             if self.solver == "fatrop" and self.hessian == "gauss_newton":
                 raise ConfigError("hessian", self.hessian, "fatrop takes the exact Hessian only")
-            if self.lane_margin < 0:
-                raise ConfigError("lane_margin", self.lane_margin, "must be non-negative [m]")
+            for name in ("lane_margin", "lane_recovery"):
+                if getattr(self, name) < 0:
+                    raise ConfigError(name, getattr(self, name), "must be non-negative")
 
     def __init__(self, config=None, *, trigger=None, **params):
         super().__init__(config, trigger=trigger, **params)
@@ -291,8 +357,11 @@ class NMPC(Controller):
             raise ConfigError("lane_margin", cfg.lane_margin,
                               f"must be below the lane half-width {problem.lane.half_width} m")
         lim = problem.limits
+        self._r_hw, self._bound = problem.lane.half_width, bound
+        self._kappa = 1.0 / problem.reference.min_radius()  # 0 for a straight path
+        self._geometric = cfg.lane != "off" and cfg.lane_offset == "geometric"
         self._ocp = ocp = transcribe(cfg.N, cfg.delta, cfg.substeps, cfg.Q, cfg.R, lim.lower, lim.upper,
-                                     cfg.lane, bound, cfg.slack_weight)
+                                     cfg.lane, bound, cfg.slack_weight, cfg.lane_offset, self._kappa, self._r_hw)
         hessian = cfg.hessian or ("gauss_newton" if cfg.solver == "sqp" else "exact")
         self._solver = make_solver(ocp, cfg.solver, cfg.max_iter, cfg.tol, hessian)
         self._args = {"lbx": ca.DM(ocp.lbx), "ubx": ca.DM(ocp.ubx), "lbg": ca.DM(ocp.lbg), "ubg": ca.DM(ocp.ubg)}
@@ -305,9 +374,20 @@ class NMPC(Controller):
         self._brake = lim.clip(0.0, 0.0)
         self._plan = None  # (t_plan [s], (N, 2) inputs) of the last successful solve
         self._warm = None  # (t [s], (w, lam_x, lam_g) as DM) of the last successful solve
+        self._x_index = ocp.where("x")
+        self._plan_xy = None  # (N + 1, 2) predicted positions of the last successful solve
+        self._frames_s = self._frames_next = None  # path parameters of the lane frames, stages 0..N
+        self._s0 = None  # closest-point hint [s] of the measured position
+        self._relaxed = False  # whether the last parameters had |d(p(t))| > r_hw - margin
+        N = cfg.N
+        self._frames_view = self._p[ocp.lane_at:ocp.lane_at + 5 * N].reshape(N, 5) if self._geometric else None
+        m = np.arange(2, N + 1)[None, :] + np.arange(N)[:, None]  # source stage of stage k at shift j
+        self._over, self._src = np.maximum(m - N, 0), np.minimum(m, N)
+        ramp = 1.0 - cfg.delta * np.arange(N) / cfg.lane_recovery if cfg.lane_recovery > 0 else np.arange(N) == 0
+        self._ramp = np.clip(ramp, 0.0, 1.0)
         self._status: Counter = Counter()
-        self._counts = dict.fromkeys(("solves", "failures", "plan_steps", "fallbacks", "deadline_misses",
-                                      "iterations"), 0)
+        self._counts = dict.fromkeys(("solves", "failures", "plan_steps", "fallbacks", "fallback_uncertified",
+                                      "deadline_misses", "lane_relaxed", "iterations"), 0)
         self._slack_max = 0.0
         self._solve_times: list[float] = []
 
@@ -338,8 +418,54 @@ class NMPC(Controller):
         zeta = p[3:6 + 3 * N].reshape(N + 1, 3)
         zeta[:, :2], zeta[:, 2] = pos, heading
         p[6 + 3 * N:6 + 5 * N] = ref.feedforwards(times[:-1]).ravel()
-        p[6 + 5 * N:] = self.terminal_weight_at(times[-1])
+        p[6 + 5 * N:6 + 5 * N + 6] = self.terminal_weight_at(times[-1])
+        if self._geometric:
+            self._speeds = p[6 + 3 * N + 2:6 + 5 * N:2]  # v_d at t + k Delta, k = 1..N-1: stages 2..N
+            self._lane_parameters(t, x, p[self._ocp.lane_at:])
         return p
+
+    def _shift_index(self, t: float) -> int:
+        """Intervals j since the last successful solve, -1 without one."""
+        return -1 if self._warm is None else int((t - self._warm[0]) / self.config.delta + 0.5)
+
+    def _foot(self, x) -> tuple[float, float, float, float, float]:
+        """Closest path point of the position of x: (s*, c_x, c_y, t_x, t_y), warm-started."""
+        s, cx, cy, tx, ty, _ = self.problem.reference.foot(x[0], x[1], self._s0, self._r_hw)
+        self._s0 = s
+        return s, cx, cy, tx, ty
+
+    def _lane_parameters(self, t: float, x, out: np.ndarray) -> None:
+        """The geometric lane block of p (layout in ``OCP``): frames, bounds B_k and M_k (module docstring)."""
+        cfg, N, ref = self.config, self.config.N, self.problem.reference
+        if not math.isfinite(x[0] + x[1]):
+            out[:] = math.nan
+            return
+        s0, cx, cy, tx, ty = self._foot(x)
+        d0 = abs(-ty * (x[0] - cx) + tx * (x[1] - cy))
+        j = self._shift_index(t)
+        if 0 <= j < N and self._plan_xy is not None:  # stages 2..N from the previous plan's stages k + j
+            over, src = self._over[j], self._src[j]
+            X, S = self._plan_xy, self._frames_s
+            P = X[src] + over[:, None] * (X[N] - X[N - 1])
+            hint = S[src] + over * (S[N] - S[N - 1])
+        else:  # cold: every frame at the measured position's foot
+            P, hint = np.array([[x[0], x[1]]]), np.full(N - 1, s0)
+        c, tan = ref.path_frames(hint)
+        # one Gauss-Newton step s += t'(P - c) / |c'(s)|, |c'| taken as v_d of the stage's time (any s gives a
+        # valid frame: the step only moves it towards the foot point)
+        s = hint + ((P - c) * tan).sum(axis=1) / self._speeds
+        c, tan = ref.path_frames(s)
+        frames = self._frames_view
+        frames[0, :4] = cx, cy, tx, ty
+        frames[1:, 0:2], frames[1:, 2:4] = c, tan
+        R = self._bound
+        self._relaxed = d0 > R
+        B = frames[:, 4]
+        B[:] = R + (d0 - R if d0 > R else 0.0) * self._ramp
+        out[5 * N] = self._r_hw - max(d0, B[0])
+        out[5 * N + 1:] = self._r_hw - B[:-1]  # B is non-increasing along the horizon
+        np.maximum(out[5 * N:], 0.0, out=out[5 * N:])
+        self._frames_next = np.concatenate(((s0, s0), s))
 
     def _shift(self, j: int) -> ca.Function:
         """casadi Function (w, lam_x, lam_g) -> the same shifted by j intervals (built on first use)."""
@@ -362,11 +488,22 @@ class NMPC(Controller):
         return ca.DM(w), ca.DM.zeros(ocp.nw), ca.DM.zeros(len(ocp.lbg))
 
     def solve(self, t: float, x):
-        """One NLP solve: (status, plan as an (N, 2) array or None, wall time [s])."""
+        """One update's NLP solve: (status, plan as an (N, 2) array or None, wall time [s]). With the geometric
+        lane a successful cold solve is repeated once with the frames re-projected from its own plan."""
+        cold = not 0 <= self._shift_index(t) < self.config.N
+        status, plan, elapsed = self._solve_once(t, x)
+        if cold and plan is not None and self._geometric:
+            again, better, more = self._solve_once(t, x)
+            elapsed += more
+            if better is not None:
+                status, plan = again, better
+        return status, plan, elapsed
+
+    def _solve_once(self, t: float, x):
         p = self.parameters(t, x)
         if not np.isfinite(p).all():
             return "nan_parameter", None, 0.0
-        j = -1 if self._warm is None else int((t - self._warm[0]) / self.config.delta + 0.5)
+        j = self._shift_index(t)
         if 0 <= j < self.config.N:
             x0, lam_x0, lam_g0 = self._shift(j).call(list(self._warm[1]))
         else:
@@ -389,6 +526,7 @@ class NMPC(Controller):
         if self._s_index is not None:
             self._slack_max = max(self._slack_max, float(w[self._s_index].max()))
         self._warm = (t, (res["x"], res["lam_x"], res["lam_g"]))
+        self._plan_xy, self._frames_s = w[self._x_index[:, :2]], self._frames_next
         return str(stats["return_status"]), w[self._u_index].reshape(-1, 2), elapsed
 
     def update(self, t, x):
@@ -396,6 +534,7 @@ class NMPC(Controller):
         c = self._counts
         c["solves"] += 1
         c["deadline_misses"] += elapsed > self.config.delta
+        c["lane_relaxed"] += self._relaxed
         if status != "nan_parameter":
             self._solve_times.append(elapsed)
         self._status[status] += 1
@@ -410,9 +549,27 @@ class NMPC(Controller):
                 c["plan_steps"] += 1
                 return self._plan[1][j]
         c["fallbacks"] += 1
-        if self.config.fallback == "brake":
-            return np.array(self._brake)
-        return np.array(self.problem.reference.feedforward(t))
+        if self.config.fallback == "feedforward":
+            u = self.problem.limits.clip(*self.problem.reference.feedforward(t))
+            if self.config.lane == "off" or self.certified(x, u):
+                return np.array(u)
+            c["fallback_uncertified"] += 1
+        return np.array(self._brake)
+
+    def certified(self, x, u) -> bool:
+        """Whether holding u (in the box) for Delta from x passes the geometric rows of stages 0 and 1:
+        mu(u) <= M_0 and the exact distance of F(x, u) at most B_1 = max(r_hw - margin, |d(x)|)."""
+        if not all(math.isfinite(float(v)) for v in (*x, *u)):
+            return False
+        _, cx, cy, tx, ty = self._foot(x)
+        B_1 = max(self._bound, abs(-ty * (x[0] - cx) + tx * (x[1] - cy)))
+        if interval_bulge(u, self.config.delta, self._kappa, self._r_hw) > self._r_hw - B_1:
+            return False
+        z, M = tuple(x), self.config.substeps
+        for _ in range(M):
+            z = self.problem.model.step(*z, u[0], u[1], self.config.delta / M)
+        d1 = self.problem.lane.offset(z[:2], 0.0, "geometric")
+        return abs(d1) <= B_1
 
     def diagnostics(self) -> dict[str, float]:
         c = self._counts

@@ -1,0 +1,81 @@
+"""NMPC lane constraint over random starts inside the lane: geometric-lane violations, solver failures and
+fallbacks of every lane setting, on the paper ellipse, the figure-eight and the sine.
+
+Each start: a lane half-width r_hw uniform in [0.08, 0.2] m, a path point c(s0) with s0 uniform in
+[-1.2, 1.2] s (the robot leads or lags the reference, which starts at s = 0), a lateral offset uniform in
+(-0.9, 0.9) r_hw along the path normal there, and a heading error uniform in (-0.3, 0.3) rad from the path
+tangent. Box |v|, |w| <= 6.04, dt = 1 ms. Safety is judged on the plant state at every step (geometric lane).
+
+    python bench/bench_nmpc_lane.py [--starts 40] [--horizon 10]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+from datetime import datetime, timezone  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from lanebench.compare.simulate import simulate  # noqa: E402
+from lanebench.controllers import make  # noqa: E402
+from lanebench.plants import Ellipse, FigureEight, Limits, Scenario, Sine  # noqa: E402
+
+REFERENCES = {"ellipse": Ellipse(), "figure_eight": FigureEight(), "sine": Sine()}
+SETTINGS = {
+    "hard, geometric (default)": dict(lane="hard"),
+    "soft, geometric": dict(lane="soft"),
+    "hard, paper offset": dict(lane="hard", lane_offset="paper"),
+    "soft, paper offset": dict(lane="soft", lane_offset="paper"),
+}
+
+
+def random_start(ref, rng, horizon: float) -> Scenario:
+    """One random scenario inside the lane (module docstring)."""
+    r_hw = rng.uniform(0.08, 0.2)
+    s0 = rng.uniform(-1.2, 1.2)
+    (c,), (tan,) = ref.path_frames([s0])
+    d = rng.uniform(-0.9, 0.9) * r_hw
+    th = math.atan2(tan[1], tan[0]) + rng.uniform(-0.3, 0.3)
+    x0 = (c[0] - d * tan[1], c[1] + d * tan[0], th)
+    return Scenario(ref, r_hw, x0, Limits.symmetric(6.04, 6.04), horizon=horizon)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--starts", type=int, default=40)
+    ap.add_argument("--horizon", type=float, default=10.0)
+    args = ap.parse_args()
+    print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.machine()}, load {os.getloadavg()}")
+    print("| reference | setting | runs leaving the lane | worst excursion [m] | runs with a failed solve | "
+          "failures | fallbacks | update p50 [ms] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, ref in REFERENCES.items():
+        rng = np.random.default_rng(12)
+        scenarios = [random_start(ref, rng, args.horizon) for _ in range(args.starts)]
+        for label, params in SETTINGS.items():
+            left, worst, failed, failures, fallbacks, times = 0, 0.0, 0, 0, 0, []
+            for sc in scenarios:
+                tr = simulate(make("nmpc", **params), sc, seed=0)
+                if tr.status != "ok":
+                    raise SystemExit(f"{name} {label}: {tr.status}: {tr.message}")
+                excess = np.abs(sc.lane.offsets(tr.x, tr.t, "geometric")).max() - sc.lane_half_width
+                left += excess > 0
+                worst = max(worst, excess)
+                failed += tr.diagnostics["failures"] > 0
+                failures += int(tr.diagnostics["failures"])
+                fallbacks += int(tr.diagnostics["fallbacks"])
+                times.append(tr.update_time)
+            p50 = np.median(np.concatenate(times)) * 1e3
+            print(f"| {name} | {label} | {left}/{len(scenarios)} | {max(worst, 0.0):.4f} | {failed}/{len(scenarios)} | "
+                  f"{failures} | {fallbacks} | {p50:.3f} |", flush=True)
+    print(f"load after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
