@@ -252,7 +252,13 @@ def transcribe(N: int, delta: float, substeps: int, Q, R, lower, upper, lane: st
     for r, W in squares:
         Jr = ca.jacobian(r, w)
         H += 2.0 * Jr.T @ W @ Jr
-    gauss_newton = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [lam_f * H],
+    # geometric lane rows are concave (g >= 0): their curvature weighted by min(lam, 0) is PSD, and without
+    # it sqpmethod stalls whenever the robot presses against the lane edge
+    H = lam_f * H
+    curved = [n for n, (kind, _, _) in enumerate(g_labels) if geometric and kind in ("lane", "arc")]
+    if curved:
+        H += ca.hessian(ca.dot(ca.fmin(lam_g[curved], 0.0), g[curved]), w)[0]
+    gauss_newton = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [H],
                                ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     return OCP({"x": w, "p": p, "f": sum(J), "g": g}, N, tuple(w_labels), tuple(g_labels),
                np.array(lbx), np.array(ubx), np.array(lbg), np.array(ubg), gauss_newton, p.numel())
@@ -448,8 +454,9 @@ class NMPC(Controller):
             X, S = self._plan_xy, self._frames_s
             P = X[src] + over[:, None] * (X[N] - X[N - 1])
             hint = S[src] + over * (S[N] - S[N - 1])
-        else:  # cold: every frame at the measured position's foot
-            P, hint = np.array([[x[0], x[1]]]), np.full(N - 1, s0)
+        else:  # cold: frames along the path from the measured position's foot at the reference's pace
+            hint = s0 + self._offsets[2:]
+            P = ref.path_frames(hint)[0]
         c, tan = ref.path_frames(hint)
         # one Gauss-Newton step s += t'(P - c) / |c'(s)|, |c'| taken as v_d of the stage's time (any s gives a
         # valid frame: the step only moves it towards the foot point)
@@ -478,13 +485,22 @@ class NMPC(Controller):
 
     def _cold_start(self, p: np.ndarray) -> tuple:
         """Initial guess from the reference: x_0 = x(t), x_k = zeta_d,k (k > 0), u_k = u_ss,k, s_k = 0,
-        zero multipliers."""
+        zero multipliers. With the geometric lane the reference is read along the path from the measured
+        position's foot s*: x_k = zeta_d(s* + k Delta) (heading on the measured branch), u_k = u_ss(s* + k Delta),
+        the guess the cold lane frames are built on."""
         ocp, N = self._ocp, self.config.N
         w = np.zeros(ocp.nw)
         states = ocp.where("x")
-        w[states.ravel()] = p[3:6 + 3 * N]
+        if self._geometric:
+            s = self._s0 + self._offsets
+            zeta = self.problem.reference.states(s)
+            zeta[:, 2] += 2.0 * math.pi * round((p[2] - zeta[0, 2]) / (2.0 * math.pi))
+            w[states.ravel()] = zeta.ravel()
+            w[self._u_index] = self.problem.reference.feedforwards(s[:-1]).ravel()
+        else:
+            w[states.ravel()] = p[3:6 + 3 * N]
+            w[self._u_index] = p[6 + 3 * N:6 + 5 * N]
         w[states[0]] = p[0:3]
-        w[self._u_index] = p[6 + 3 * N:6 + 5 * N]
         return ca.DM(w), ca.DM.zeros(ocp.nw), ca.DM.zeros(len(ocp.lbg))
 
     def solve(self, t: float, x):
