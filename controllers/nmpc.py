@@ -30,8 +30,9 @@ of its own plan. Between samples (input u_k held for Delta) the signed distance 
 most mu(u_k) = Delta^2 / 8 (kappa / (1 - kappa r_hw) v^2 + (v^2 + w^2) / 2); rows on every input:
 mu(u_k) <= M_k - s_k with M_k = r_hw - max(B_k, B_{k+1}), B_0 = |d(p(t))|. Bounds: R = r_hw - lane_margin
 (the margin covers model error, noise and disturbance, not (L1) or the inter-sample motion, which the rows
-carry themselves); B_1 = max(R, |d(p(t))|) so that a start in the margin band is feasible, relaxed back to
-R linearly over ``lane_recovery`` seconds along the horizon. With a hard lane, u = 0 in the box, an exact
+carry themselves); from a start in the margin band (|d(p(t))| > R) B_k = max(R, |d(p(t))| - r_k / 2), r_k the
+distance the box can certainly move the robot inwards by stage k (turn in place onto the normal, then drive
+along it), so that the start does not make the problem infeasible. With a hard lane, u = 0 in the box, an exact
 model and no noise, the plan u_0 keeps the robot in the lane over [t, t + Delta] and stopping (u_k = 0) is
 always feasible for stage 1 and the input rows. The lane must satisfy r_hw < min radius (Lane checks it) and
 the closest-point map must be unique along each interval (not at a figure-eight's crossing, where the lane
@@ -313,7 +314,6 @@ class NMPC(Controller):
         """N: intervals; delta: interval [s]; substeps: RK4 steps per interval (M); Q, R: weights (3x3 PSD,
         2x2 PD); lane: off | soft (L1 slack) | hard; lane_offset: geometric (distance to the path) |
         paper (offset from the reference point of the same instant); lane_margin: tightening of r_hw [m];
-        lane_recovery: horizon time [s] over which a start in the margin band is brought back to r_hw - margin;
         slack_weight: rho [1/m]; solver: sqp | ipopt | fatrop; hessian: exact | gauss_newton, None = the
         solver's default (sqp: gauss_newton, ipopt and fatrop: exact);
         max_iter, tol: solver limits;
@@ -327,7 +327,6 @@ class NMPC(Controller):
         lane: Literal["off", "soft", "hard"] = "off"
         lane_offset: Literal["geometric", "paper"] = "geometric"
         lane_margin: float = 0.02
-        lane_recovery: float = 0.25
         slack_weight: float = 1000.0
         solver: Literal["sqp", "ipopt", "fatrop"] = "sqp"
         hessian: Optional[Literal["exact", "gauss_newton"]] = None
@@ -346,9 +345,8 @@ class NMPC(Controller):
                     raise ConfigError(name, getattr(self, name), "must be positive")
             if self.solver == "fatrop" and self.hessian == "gauss_newton":
                 raise ConfigError("hessian", self.hessian, "fatrop takes the exact Hessian only")
-            for name in ("lane_margin", "lane_recovery"):
-                if getattr(self, name) < 0:
-                    raise ConfigError(name, getattr(self, name), "must be non-negative")
+            if self.lane_margin < 0:
+                raise ConfigError("lane_margin", self.lane_margin, "must be non-negative [m]")
 
     def __init__(self, config=None, *, trigger=None, **params):
         super().__init__(config, trigger=trigger, **params)
@@ -389,8 +387,7 @@ class NMPC(Controller):
         self._frames_view = self._p[ocp.lane_at:ocp.lane_at + 5 * N].reshape(N, 5) if self._geometric else None
         m = np.arange(2, N + 1)[None, :] + np.arange(N)[:, None]  # source stage of stage k at shift j
         self._over, self._src = np.maximum(m - N, 0), np.minimum(m, N)
-        ramp = 1.0 - cfg.delta * np.arange(N) / cfg.lane_recovery if cfg.lane_recovery > 0 else np.arange(N) == 0
-        self._ramp = np.clip(ramp, 0.0, 1.0)
+
         self._status: Counter = Counter()
         self._counts = dict.fromkeys(("solves", "failures", "plan_steps", "fallbacks", "fallback_uncertified",
                                       "deadline_misses", "lane_relaxed", "iterations"), 0)
@@ -440,6 +437,21 @@ class NMPC(Controller):
         self._s0 = s
         return s, cx, cy, tx, ty
 
+    def _inward_reach(self, th: float, nx: float, ny: float) -> np.ndarray:
+        """Distance [m] the box can certainly move the robot along the inward normal (nx, ny) by stage k = 1..N:
+        turn in place onto +-(nx, ny) at the smaller |w| bound, then drive straight (forwards, or backwards if
+        the box allows v < 0) at the corresponding |v| bound; the normal line keeps d exact."""
+        lim = self.problem.limits
+        along = math.cos(th) * nx + math.sin(th) * ny
+        turn = math.acos(max(-1.0, min(1.0, along)))
+        options = [(turn, lim.v_max)] if lim.v_max > 0 else []
+        if lim.v_min < 0:
+            options.append((math.pi - turn, -lim.v_min))
+        w = min(-lim.w_min, lim.w_max)
+        if not options or w <= 0:
+            return np.zeros(self.config.N)
+        return np.max([speed * np.maximum(0.0, self._offsets[1:] - angle / w) for angle, speed in options], axis=0)
+
     def _lane_parameters(self, t: float, x, out: np.ndarray) -> None:
         """The geometric lane block of p (layout in ``OCP``): frames, bounds B_k and M_k (module docstring)."""
         cfg, N, ref = self.config, self.config.N, self.problem.reference
@@ -447,7 +459,8 @@ class NMPC(Controller):
             out[:] = math.nan
             return
         s0, cx, cy, tx, ty = self._foot(x)
-        d0 = abs(-ty * (x[0] - cx) + tx * (x[1] - cy))
+        d_signed = -ty * (x[0] - cx) + tx * (x[1] - cy)
+        d0 = abs(d_signed)
         j = self._shift_index(t)
         if 0 <= j < N and self._plan_xy is not None:  # stages 2..N from the previous plan's stages k + j
             over, src = self._over[j], self._src[j]
@@ -468,7 +481,11 @@ class NMPC(Controller):
         R = self._bound
         self._relaxed = d0 > R
         B = frames[:, 4]
-        B[:] = R + (d0 - R if d0 > R else 0.0) * self._ramp
+        if d0 > R:  # a start in the margin band: B_k follows half of what the box can reach inwards
+            nx, ny = (ty, -tx) if d_signed > 0 else (-ty, tx)  # inward normal
+            B[:] = np.maximum(R, d0 - 0.5 * self._inward_reach(x[2], nx, ny))
+        else:
+            B[:] = R
         out[5 * N] = self._r_hw - max(d0, B[0])
         out[5 * N + 1:] = self._r_hw - B[:-1]  # B is non-increasing along the horizon
         np.maximum(out[5 * N:], 0.0, out=out[5 * N:])

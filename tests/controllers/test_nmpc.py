@@ -7,13 +7,14 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.optimize
 
 from lanebench.compare.simulate import simulate
 from lanebench.controllers import make
 from lanebench.controllers.base import Problem
 from lanebench.controllers.lqr import error_model
-from lanebench.controllers.nmpc import NMPC, discrete_model, shift_maps, transcribe
-from lanebench.plants import Circle, Ellipse, Limits, Scenario, Unicycle
+from lanebench.controllers.nmpc import NMPC, discrete_model, interval_bulge, lane_distance_bound, shift_maps, transcribe
+from lanebench.plants import Circle, Ellipse, FigureEight, Lane, Limits, Scenario, Sine, Unicycle
 from lanebench.plants.errors import ConfigError
 
 PAPER = Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.04, 6.04))
@@ -40,7 +41,7 @@ def test_discrete_model_matches_plant_rk4(M):
 
 
 def test_shift_maps_by_hand():
-    ocp = transcribe(3, 0.1, 1, np.eye(3), np.eye(2), [-1, -1], [1, 1], "soft", 0.1)
+    ocp = transcribe(3, 0.1, 1, np.eye(3), np.eye(2), [-1, -1], [1, 1], "soft", 0.1, lane_offset="paper")
     # w = x0 u0 s0 | x1 u1 s1 | x2 u2 s2 | x3 s3;  g = gap0 init lane0 | gap1 lane1 | gap2 lane2 | lane3
     iw, ig = shift_maps(ocp, 1)
     assert iw.tolist() == [6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 15, 16, 21, 18, 19, 20, 21]
@@ -78,7 +79,7 @@ def _tight_ipopt_first_control(c: NMPC, t, x) -> np.ndarray:
     """Solve the same transcription cold with IPOPT at tol 1e-10 (independent of warm starts)."""
     solver = ca.nlpsol("ref", "ipopt", c._ocp.nlp, {"print_time": False,
                                                      "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10}})
-    p = c.parameters(t, x).copy()
+    p = c._p.copy()  # the parameters of the last solve (the lane frames depend on the plan before it)
     x0, _, _ = c._cold_start(p)
     res = solver(x0=x0, p=p, lbx=c._ocp.lbx, ubx=c._ocp.ubx, lbg=c._ocp.lbg, ubg=c._ocp.ubg)
     assert solver.stats()["success"]
@@ -91,9 +92,10 @@ SOLVERS = [dict(solver="sqp"), dict(solver="sqp", hessian="exact"), dict(solver=
 
 
 @pytest.mark.parametrize("params", SOLVERS, ids=lambda p: "-".join(map(str, p.values())))
-@pytest.mark.parametrize("lane", ["off", "soft"])
+@pytest.mark.parametrize("lane", ["off", "soft", "hard", "paper-soft"])
 def test_first_control_agrees_with_tight_ipopt(params, lane):
-    c = ready(lane=lane, **params)
+    c = ready(lane=lane.rpartition("-")[2], lane_offset="paper" if lane.startswith("paper") else "geometric",
+              **params)
     rng = np.random.default_rng(3)
     for t, x in [(0.0, PAPER.x0), (3.1, None), (7.9, None)]:
         if x is None:
@@ -159,7 +161,8 @@ def test_infeasible_hard_lane_is_a_counted_failure(solver):
     x0 = (1.19, 0.0, math.pi / 2)  # 0.19 m outside the centreline, heading along it
     sc = Scenario(circle, 0.2, x0, Limits.symmetric(0.5, 0.5), horizon=0.3)
     # |e_lat| <= 0.05 on x_1 needs 0.14 m of lateral motion in 0.05 s at |v| <= 0.5 m/s: infeasible
-    trace = simulate(make("nmpc", solver=solver, lane="hard", lane_margin=0.15, fallback="brake"), sc, seed=0)
+    trace = simulate(make("nmpc", solver=solver, lane="hard", lane_offset="paper", lane_margin=0.15,
+                          fallback="brake"), sc, seed=0)
     assert trace.status == "ok"
     diag = trace.diagnostics
     assert diag["failures"] == diag["solves"] == 6 and diag["fallbacks"] == 6
@@ -170,7 +173,7 @@ def test_infeasible_hard_lane_is_a_counted_failure(solver):
 def test_soft_lane_absorbs_the_infeasible_case_with_slack():
     circle = Circle(radius=1.0, omega=0.3)
     sc = Scenario(circle, 0.2, (1.19, 0.0, math.pi / 2), Limits.symmetric(0.5, 0.5), horizon=0.3)
-    c = ready(sc, solver="ipopt", lane="soft", lane_margin=0.15)
+    c = ready(sc, solver="ipopt", lane="soft", lane_offset="paper", lane_margin=0.15)
     c.update(0.0, sc.x0)
     assert c.diagnostics()["failures"] == 0
     # x_1 can close at most 0.025 m of the 0.14 m excess: the slack on x_1 is at least 0.115 m
@@ -194,3 +197,117 @@ def test_default_trigger_is_periodic_at_one_over_delta():
     assert make("nmpc").trigger.spec() == {"kind": "periodic", "rate_hz": 20.0}
     assert make("nmpc", delta=0.1).trigger.spec() == {"kind": "periodic", "rate_hz": 10.0}
     assert make("nmpc", trigger={"kind": "every_step"}).trigger.spec() == {"kind": "every_step"}
+
+
+# --- geometric lane (distance to the path) ---------------------------------------------------------------
+
+REFS = [Ellipse(), FigureEight(), Sine()]
+
+
+def brute_distance(ref, P) -> np.ndarray:
+    """Distance of each point of P to the path: the nearest of 200,000 path samples over [-2, 2] periods,
+    refined by a bounded scalar search (scipy) within one sample spacing (no Newton, no k-d tree)."""
+    s = np.linspace(-2 * ref.period, 2 * ref.period, 200_001)
+    C, h = ref.path_frames(s)[0], s[1] - s[0]
+    out = []
+    for p in P:
+        i = int(np.argmin(np.hypot(*(C - p).T)))
+        res = scipy.optimize.minimize_scalar(lambda z: math.dist(ref.position(z), p), bounds=(s[i] - h, s[i] + h),
+                                             method="bounded", options={"xatol": 1e-12})
+        out.append(res.fun)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("ref", REFS, ids=lambda r: r.kind)
+def test_distance_bound_is_never_below_the_brute_force_distance(ref):
+    rng = np.random.default_rng(5)
+    kappa = 1.0 / ref.min_radius()
+    s_star = rng.uniform(-ref.period / 2, ref.period / 2, 60)
+    c, tan = ref.path_frames(s_star)
+    lat = rng.uniform(-0.25, 0.25, 60)
+    P = c + lat[:, None] * np.column_stack([-tan[:, 1], tan[:, 0]]) + rng.uniform(-0.01, 0.01, (60, 2))
+    exact = brute_distance(ref, P)
+    for shift in (0.0, 0.05, 0.2):  # frames at, and away from, the foot point
+        fc, ft = ref.path_frames(ref.closest(P) + shift)
+        left, right = lane_distance_bound(P.T, np.column_stack([fc, ft]).T, kappa)
+        bound = np.maximum(left, right)
+        assert (bound >= exact - 1e-9).all()
+        if shift == 0.0:  # at the exact foot, a = 0 and the bound is the distance
+            np.testing.assert_allclose(bound, exact, atol=2e-6)
+
+
+@pytest.mark.parametrize("ref", REFS, ids=lambda r: r.kind)
+def test_interval_bulge_covers_the_motion_between_samples(ref):
+    r_hw, delta = 0.15, 0.05
+    kappa, rng = 1.0 / ref.min_radius(), np.random.default_rng(8)
+    lane = Lane(ref, r_hw)
+    worst = 0.0
+    for _ in range(60):
+        s = rng.uniform(0, ref.period)
+        (c,), (tan,) = ref.path_frames([s])
+        d = rng.uniform(-0.5, 0.5) * r_hw
+        x = (c[0] - d * tan[1], c[1] + d * tan[0], math.atan2(tan[1], tan[0]) + rng.uniform(-0.1, 0.1))
+        u = rng.uniform((0.5, -4.0), (2.0, 4.0))  # nearly along the path, turning: some arcs peak inside
+        z, states = x, [x]
+        for _ in range(200):  # the held input over delta, 0.25 ms steps
+            z = Unicycle.step(*z, u[0], u[1], delta / 200)
+            states.append(z)
+        dist = np.abs(lane.offsets(np.array(states), np.zeros(201)))
+        if dist.max() > r_hw or np.abs(np.diff(ref.closest(np.array(states)[:, :2]))).max() > 0.1 * ref.period:
+            continue  # the bound holds within the lane and on one branch (not across a figure-eight's crossing)
+        excess = dist.max() - max(dist[0], dist[-1])
+        assert excess <= interval_bulge(u, delta, kappa, r_hw) + 1e-12
+        worst = max(worst, excess)
+    assert worst > 0  # some arcs do bulge: the test is not vacuous
+
+
+def random_start(ref, rng, horizon):
+    """A start inside the lane: lateral, along-track (lead or lag of up to 1.2 s) and heading errors."""
+    r_hw = rng.uniform(0.08, 0.2)
+    s0 = rng.uniform(-1.2, 1.2)
+    (c,), (tan,) = ref.path_frames([s0])
+    d = rng.uniform(-0.9, 0.9) * r_hw
+    x0 = (c[0] - d * tan[1], c[1] + d * tan[0], math.atan2(tan[1], tan[0]) + rng.uniform(-0.3, 0.3))
+    return Scenario(ref, r_hw, x0, Limits.symmetric(6.04, 6.04), horizon=horizon)
+
+
+@pytest.mark.parametrize("ref", REFS, ids=lambda r: r.kind)
+def test_hard_geometric_lane_keeps_random_starts_inside(ref):
+    rng = np.random.default_rng(21)
+    for _ in range(2):
+        sc = random_start(ref, rng, 2.0)
+        trace = simulate(make("nmpc", lane="hard"), sc, seed=0)
+        assert trace.status == "ok"
+        assert np.abs(sc.lane.offsets(trace.x, trace.t)).max() <= sc.lane_half_width
+        diag = trace.diagnostics
+        assert diag["solves"] == 40 and diag["failures"] == diag["plan_steps"] + diag["fallbacks"]
+
+
+def test_start_in_the_margin_band_is_feasible_and_counted():
+    circle = Circle(radius=1.0, omega=0.3)
+    x0 = (1.19, 0.0, math.pi / 2)  # 0.19 m from the path, beyond r_hw - margin = 0.05 m, heading along it
+    sc = Scenario(circle, 0.2, x0, Limits.symmetric(0.5, 0.5), horizon=1.0)
+    trace = simulate(make("nmpc", lane="hard", lane_margin=0.15), sc, seed=0)
+    assert trace.status == "ok"
+    diag = trace.diagnostics
+    assert diag["failures"] == 0 and diag["lane_relaxed"] >= 1
+    assert np.abs(sc.lane.offsets(trace.x, trace.t)).max() <= 0.2
+    # the paper-offset row bounds the same-instant offset: the same start is infeasible there (test above)
+
+
+def test_feedforward_fallback_is_applied_only_when_it_keeps_the_lane():
+    circle = Circle(radius=1.0, omega=1.0)
+    c = ready(Scenario(circle, 0.1, (1.0, 0.0, math.pi / 2), Limits.symmetric(3.0, 3.0)), lane="hard",
+              solver="ipopt", max_iter=1)
+    u_ss = circle.feedforward(0.0)
+    assert c.certified((1.0, 0.0, math.pi / 2), u_ss)  # on the path, heading along it
+    x_out = (1.095, 0.0, 0.0)  # 5 mm inside the edge, heading straight out: u_ss leaves the lane
+    assert not c.certified(x_out, u_ss)
+    np.testing.assert_array_equal(c.update(0.0, x_out), (0.0, 0.0))  # max_iter = 1 fails: brake
+    diag = c.diagnostics()
+    assert diag["fallbacks"] == 1 and diag["fallback_uncertified"] == 1
+    # the certificate against brute force: holding u_ss from x_out ends 0.1 m - 5 mm + ... outside
+    z = x_out
+    for _ in range(50):
+        z = Unicycle.step(*z, *u_ss, 1e-3)
+    assert brute_distance(circle, [z[:2]])[0] > 0.1
