@@ -24,6 +24,19 @@ Lane barriers (DESIGN.md, "Lateral offset"):
   e_lat' = v sin(th - th_d) - w_d e_lon. The angular rate w does not appear (relative degree 2
   in w): L_g h = (-sgn(e_lat) sin(th - th_d), 0), so this filter can only act through v.
 
+What is guaranteed (look-ahead barrier). C_l = {x : h_l(x) >= 0} lies inside the geometric lane. If
+x(0) is in C_l, the input box contains u = 0 (then u = 0 satisfies the row with delta = 0, since
+L_f h_l = dh_l/dt = 0) and the row is hard (``slack_weight = 0``), the continuous-time closed loop
+u(t) = QP(x(t)) keeps h_l(x(t)) >= 0 for all t >= 0 (forward invariance of C_l: h_l' >= -eta(h_l)), so the
+robot stays in the lane. Not covered: the sampled loop (the row holds at the update instants only;
+between updates, dt apart, h_l can dip by O(dt^2) per step), a soft row (delta > 0 when the nominal
+pushes hard enough), noise, disturbance and model mismatch, and the kink of |d| at a figure-eight's
+crossing. A start inside the lane can lie outside C_l (the look-ahead point already outside): with
+``start = "shrink"`` (default) the first update shrinks l to the largest of ``_START_GRID`` fractions of
+the configured l with h_l(x(0)) >= 0 (kept for the run); with ``start = "fixed"`` l is kept. Either way
+``diagnostics()`` reports ``start_h`` (h_l(x(0)) with the l in use), ``start_certified`` (1 if it is
+>= 0, 0 otherwise: the guarantee does not apply to this run) and ``lookahead_used`` [m].
+
 eta(h) = lam h ("linear", lam [1/s]) or lam h^3 ("cubic", lam [1/(m^2 s)]). |d| is not
 differentiable at d = 0; there sgn(0) = +1 is used (h is at its maximum, the row is slack).
 
@@ -52,6 +65,7 @@ from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameErro
 # QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.
 _RHO_INTERVAL = 25
 _RETRY_SETTINGS = ({}, {"scaling": 0})  # OSQP settings of the fresh attempts after a failed solve
+_START_GRID = 64  # candidate look-aheads l k / 64, k = 64..1, tried at the first update (start = "shrink")
 
 
 class QPDataError(LanebenchError, ValueError):
@@ -238,6 +252,7 @@ class CBFQP(Controller):
         eta: linear (lam h) | cubic (lam h^3); lam: its gain [1/s] or [1/(m^2 s)].
         H: diagonal input weights (v, w). slack_weight: rho, quadratic price of the CBF slack (0: hard
         row); slack_linear: rho_1, its linear price.
+        start: shrink (the first update shrinks l until h_l(x(0)) >= 0 where possible) | fixed.
         fallback: input on a failed solve: nominal_clipped | brake (0 clipped to the box) |
         previous (last solved input; brake before the first). solver: osqp | qpsolvers:<backend>.
         eps_abs, eps_rel, max_iter: OSQP settings. tol: post-solve check tolerance (relative to
@@ -247,6 +262,7 @@ class CBFQP(Controller):
         nominal_params: dict = field(default_factory=dict)
         barrier: Literal["lookahead", "paper"] = "lookahead"
         lookahead: float = 0.05
+        start: Literal["shrink", "fixed"] = "shrink"
         eta: Literal["linear", "cubic"] = "linear"
         lam: float = 5.0
         H: tuple[float, float] = (1.0, 1.0)
@@ -309,6 +325,7 @@ class CBFQP(Controller):
                         "fail_nonfinite": 0, "fail_status": 0, "fail_check": 0,
                         "fallback_nominal_clipped": 0, "fallback_brake": 0, "fallback_previous": 0}
         self._iters, self._iter_max, self._slack_max, self._h_min = 0, 0, 0.0, math.inf
+        self._start_h = math.nan
 
     # --- barriers: (h, L_g h [v], L_g h [w], dh/dt at u = 0) ------------------------------------
     def barrier(self, t: float, x) -> tuple[float, float, float, float]:
@@ -345,8 +362,27 @@ class CBFQP(Controller):
         return cx, cy, tx, ty
 
     # --- the filter -----------------------------------------------------------------------------
+    def classify_start(self, t: float, x) -> float:
+        """At the first update (time t [s], state x(0)): h_l(x(0)) [m] with the l in use, after shrinking l if ``start = "shrink"``
+        and h_l(x(0)) < 0 with the configured l (the largest l k / _START_GRID with h_l(x(0)) >= 0; none
+        exists when the robot itself is outside the lane). The paper barrier is classified as is."""
+        h = self._barrier(t, x)[0]
+        if h < 0.0 and self.config.barrier == "lookahead" and self.config.start == "shrink":
+            l_cfg = self.config.lookahead
+            for k in range(_START_GRID - 1, 0, -1):
+                self._l, self._s = l_cfg * k / _START_GRID, None  # global projection for each candidate
+                h = self._barrier(t, x)[0]
+                if h >= 0.0:
+                    break
+            else:
+                self._l, self._s = l_cfg, None
+                h = self._barrier(t, x)[0]
+        return h
+
     def update(self, t, x):
         u = self._nominal.sample(t, x)
+        if self._counts["solves"] == 0 and math.isfinite(x[0] + x[1] + x[2]):
+            self._start_h = self.classify_start(t, x)
         return self.filter_input(t, x, (float(u[0]), float(u[1])))
 
     def filter_input(self, t: float, x, u_nom) -> np.ndarray:
@@ -408,7 +444,9 @@ class CBFQP(Controller):
         n = self._counts["solves"] - self._counts["fail_nonfinite"]
         out = {k: float(v) for k, v in self._counts.items()}
         out.update(iter_mean=self._iters / n if n else math.nan, iter_max=float(self._iter_max),
-                   slack_max=self._slack_max, h_min=self._h_min)
+                   slack_max=self._slack_max, h_min=self._h_min, start_h=self._start_h,
+                   start_certified=float(self._start_h >= 0.0),
+                   lookahead_used=self._l if self.config.barrier == "lookahead" else math.nan)
         out.update({f"nominal_{k}": float(v) for k, v in self._nominal.diagnostics().items()})
         return out
 

@@ -360,3 +360,60 @@ def test_paper_suite_has_both_rows():
     rows = dict(load_suite("paper").controllers)
     assert rows["lqr_cbf_qp"]["barrier"] == "lookahead" and rows["lqr_cbf_qp_paper"]["barrier"] == "paper"
     assert rows["lqr_cbf_qp"]["kind"] == rows["lqr_cbf_qp_paper"]["kind"] == "cbf_qp"
+
+
+# --- start classification -----------------------------------------------------------------------------------
+
+def _h_lookahead_brute(ref, r_hw, l, x):
+    """r_hw - l - dist(p_l, path) from 200,000 path samples over two periods (no projection code)."""
+    s = np.linspace(-ref.period, ref.period, 200_001)
+    C = ref.path_frames(s)[0]
+    p_l = np.array([x[0] + l * math.cos(x[2]), x[1] + l * math.sin(x[2])])
+    return r_hw - l - np.hypot(*(C - p_l).T).min()
+
+
+def _first_update(start, x0, r_hw=0.2, lookahead=0.1):
+    sc = Scenario(reference=Ellipse(), lane_half_width=r_hw, x0=x0, limits=Limits.symmetric(6.04, 6.04), horizon=0.01)
+    c = controllers.make("cbf_qp", lookahead=lookahead, start=start)
+    c.reset(Problem.from_scenario(sc), seed=0)
+    c.update(0.0, x0)
+    return c.diagnostics()
+
+
+# (1.15, 0, 0) is 0.15 m inside the ellipse's vertex (1.3, 0), heading outwards: its look-ahead point at l = 0.1 is
+# 0.05 m from the path, h_l = 0.2 - 0.1 - 0.05 > 0. (1.12, 0, pi) is 0.18 m inside, heading to the centre: the
+# look-ahead point is 0.28 m from the path, h_l(0) < 0 although the robot is in the lane.
+CERTIFIED = (1.15, 0.0, 0.0)
+OUTSIDE_C = (1.12, 0.0, math.pi)
+
+
+def test_start_classification_against_brute_force():
+    ref = Ellipse()
+    assert _h_lookahead_brute(ref, 0.2, 0.1, CERTIFIED) > 0 and _h_lookahead_brute(ref, 0.2, 0.1, OUTSIDE_C) < 0
+    d = _first_update("fixed", CERTIFIED)
+    assert d["start_certified"] == 1.0 and d["lookahead_used"] == 0.1
+    assert d["start_h"] == pytest.approx(_h_lookahead_brute(ref, 0.2, 0.1, CERTIFIED), abs=1e-6)
+    d = _first_update("fixed", OUTSIDE_C)
+    assert d["start_certified"] == 0.0 and d["lookahead_used"] == 0.1
+    assert d["start_h"] == pytest.approx(_h_lookahead_brute(ref, 0.2, 0.1, OUTSIDE_C), abs=1e-6)
+
+
+def test_shrink_picks_the_largest_grid_lookahead_with_a_nonnegative_start():
+    ref = Ellipse()
+    d = _first_update("shrink", OUTSIDE_C)
+    l = d["lookahead_used"]
+    assert d["start_certified"] == 1.0 and 0 < l < 0.1
+    assert d["start_h"] == pytest.approx(_h_lookahead_brute(ref, 0.2, l, OUTSIDE_C), abs=1e-6) and d["start_h"] >= 0
+    # the next grid point up (l + 0.1/64) is not certified: l is the largest on the grid
+    assert _h_lookahead_brute(ref, 0.2, l + 0.1 / 64, OUTSIDE_C) < 0
+    assert _first_update("shrink", CERTIFIED)["lookahead_used"] == 0.1  # a certified start keeps l
+
+
+def test_start_outside_the_lane_is_reported_not_certified():
+    sc = Scenario(reference=Ellipse(), lane_half_width=0.2, x0=(1.55, 0.0, 0.0), limits=Limits.symmetric(6.04, 6.04),
+                  horizon=0.01, allow_outside_start=True)
+    c = controllers.make("cbf_qp", lookahead=0.1)
+    c.reset(Problem.from_scenario(sc), seed=0)
+    c.update(0.0, sc.x0)
+    d = c.diagnostics()
+    assert d["start_certified"] == 0.0 and d["start_h"] < 0 and d["lookahead_used"] == 0.1
