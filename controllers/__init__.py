@@ -5,9 +5,9 @@ Imports ``lanebench.plants`` only; built-in controllers are imported on first us
 
 from lanebench.controllers.base import Controller, NoConfig, Problem
 from lanebench.controllers.registry import ENTRY_POINT_GROUP, PluginError, available, get, make, register
-from lanebench.controllers.triggers import EveryStep, Periodic, StateError, Trigger, make_trigger
+from lanebench.controllers.triggers import EveryStep, Periodic, SafetyEvent, StateError, Trigger, make_trigger
 
 __all__ = [
     "Controller", "NoConfig", "Problem", "ENTRY_POINT_GROUP", "PluginError", "available", "get", "make",
-    "register", "EveryStep", "Periodic", "StateError", "Trigger", "make_trigger",
+    "register", "EveryStep", "Periodic", "SafetyEvent", "StateError", "Trigger", "make_trigger",
 ]

@@ -59,6 +59,7 @@ import scipy.sparse as sp
 
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.registry import make, register
+from lanebench.controllers.triggers import SafetyEvent
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
 
 # OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
@@ -326,6 +327,10 @@ class CBFQP(Controller):
                         "fallback_nominal_clipped": 0, "fallback_brake": 0, "fallback_previous": 0}
         self._iters, self._iter_max, self._slack_max, self._h_min = 0, 0, 0.0, math.inf
         self._start_h = math.nan
+        self._margin = 0.0  # CBF row tightening [m/s]: the safety_event trigger's margin
+        if isinstance(self.trigger, SafetyEvent):
+            self._margin = self.trigger.margin
+            self.trigger.bind(self.condition)
 
     # --- barriers: (h, L_g h [v], L_g h [w], dh/dt at u = 0) ------------------------------------
     def barrier(self, t: float, x) -> tuple[float, float, float, float]:
@@ -360,6 +365,14 @@ class CBFQP(Controller):
         if not local:
             self._counts["global_projections"] += 1
         return cx, cy, tx, ty
+
+    def condition(self, t: float, x, u) -> float:
+        """psi = L_g h(x) u + eta(h(x)) + dh/dt [m/s]: the CBF condition of input u at state x, time t [s]
+        (>= 0: u certifies h' >= -eta(h)); -inf for a non-finite state."""
+        if not math.isfinite(x[0] + x[1] + x[2]):
+            return -math.inf
+        h, a_v, a_w, dh0 = self._barrier(t, x)
+        return a_v * u[0] + a_w * u[1] + self._lam * (h * h * h if self._cubic else h) + dh0
 
     # --- the filter -----------------------------------------------------------------------------
     def classify_start(self, t: float, x) -> float:
@@ -396,7 +409,7 @@ class CBFQP(Controller):
             if not math.isfinite(h):
                 raise _bad("h (barrier)", h)
             eta = self._lam * (h * h * h if self._cubic else h)
-            status, z, iters = self._qp.solve(u_nom, (a_v, a_w), -eta - dh0)
+            status, z, iters = self._qp.solve(u_nom, (a_v, a_w), -eta - dh0 + self._margin)
         except QPDataError as exc:
             return self._fallback(u_nom, "fail_nonfinite", str(exc))
         key = self._status_keys.get(status) or self._status_keys.setdefault(status, _status_key(status))

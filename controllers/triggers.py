@@ -99,7 +99,45 @@ class StateError(Trigger):
         return {"kind": self.kind, "sigma": self.sigma, "eps": self.eps}
 
 
-TRIGGERS = {cls.kind: cls for cls in (EveryStep, Periodic, StateError)}
+class SafetyEvent(StateError):
+    """Safety-aware event rule of a CBF-QP filter (``cbf_qp``; e.g. row ``lqr_cbf_qp_et``), after the
+    input-to-state-safe event triggering of Taylor, Ong, Cortes and Ames (2020).
+
+    The filter solves its QP with the CBF row tightened by ``margin`` [m/s]: psi(t_k) >= margin when no
+    slack is used, where psi(t) = L_g h(x(t)) u_held + eta(h(x(t))) + dh/dt is the CBF condition of the held
+    input at the current state. An update is due when psi(t) <= 0 (the held input no longer certifies
+    h' >= -eta(h)) or when the relative state error rule of StateError (sigma, eps) fires (performance).
+    Between events psi >= 0, so the continuous-time guarantee of the every-step filter carries over. Minimum
+    inter-event time: psi moves at most L_psi [m/s^2] per second along the closed loop (bounded by the box and
+    the barrier's second derivatives), so the safety part waits at least margin / L_psi after an event solved
+    without slack, and the state part at least eps / max ||x'||; ``eps > 0`` and ``margin > 0`` exclude Zeno
+    behaviour (with slack at an event psi(t_k) may be < 0: then the next step is due).
+    Only a filter can use it: it binds its CBF condition at reset (``bind``).
+    """
+
+    kind = "safety_event"
+
+    def __init__(self, margin: float = 0.05, sigma: float = 0.1, eps: float = 0.02):
+        super().__init__(sigma, eps)
+        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not math.isfinite(margin) or margin <= 0:
+            raise ConfigError("trigger.margin", margin, "must be a positive number [m/s]")
+        self.margin = float(margin)
+        self._condition = None
+
+    def bind(self, condition) -> None:
+        """condition(t, x, u) -> psi [m/s]: the filter's CBF condition of input u at state x."""
+        self._condition = condition
+
+    def due(self, t, x, u_held) -> bool:
+        if self._condition is None:
+            raise ConfigError("trigger.kind", self.kind, "needs a cbf_qp filter (it binds the CBF condition)")
+        return self._condition(t, x, u_held) <= 0.0 or super().due(t, x, u_held)
+
+    def spec(self):
+        return {**super().spec(), "kind": self.kind, "margin": self.margin}
+
+
+TRIGGERS = {cls.kind: cls for cls in (EveryStep, Periodic, StateError, SafetyEvent)}
 
 
 def make_trigger(spec) -> Trigger:
@@ -107,7 +145,7 @@ def make_trigger(spec) -> Trigger:
     if isinstance(spec, Trigger):
         return spec
     if not isinstance(spec, dict) or "kind" not in spec:
-        raise ConfigError("trigger", spec, "must be a table with a 'kind' (every_step, periodic, state_error)")
+        raise ConfigError("trigger", spec, "must be a table with a 'kind' (" + ", ".join(TRIGGERS) + ")")
     params = dict(spec)
     kind = params.pop("kind")
     if kind not in TRIGGERS:

@@ -417,3 +417,55 @@ def test_start_outside_the_lane_is_reported_not_certified():
     c.update(0.0, sc.x0)
     d = c.diagnostics()
     assert d["start_certified"] == 0.0 and d["start_h"] < 0 and d["lookahead_used"] == 0.1
+
+
+# --- event-triggered filter (trigger safety_event) ----------------------------------------------------------
+
+class Straight(controllers.Controller):
+    """Nominal (1 m/s, 0): drives straight on."""
+
+    def update(self, t, x):
+        return (1.0, 0.0)
+
+
+def test_safety_event_inter_event_times_match_the_hand_computed_sequence():
+    # Straight lane y = 0 (a sine of zero amplitude), r_hw = 0.2, l = 0.05, robot at y = 0.1 heading phi = 0.5 rad
+    # to the edge; the nominal drives straight on at 1 m/s, w is made expensive (H_w = 1e8): the filter scales v
+    # only. With the row tightened by eps_m, the event input gives psi(t_k) = eps_m, i.e. v sin(phi) = lam h_k - eps_m;
+    # held, h falls linearly and psi(t) = eps_m - lam (lam h_k - eps_m)(t - t_k): the next event is the first step
+    # with psi <= 0, after ceil(eps_m / (lam (lam h_k - eps_m) dt)) steps, and h drops by (lam h_k - eps_m) per second.
+    controllers.register("straight_test")(Straight)
+    try:
+        lam, eps_m, l, phi, dt = 5.0, 0.04, 0.05, 0.5, 1e-3
+        sc = Scenario(reference=Sine(amplitude=0.0), lane_half_width=0.2, x0=(0.0, 0.1, phi), horizon=0.6,
+                      limits=Limits.symmetric(6.0, 6.0))
+        f = controllers.make("cbf_qp", nominal="straight_test", lookahead=l, lam=lam, H=[1.0, 1e8],
+                             trigger={"kind": "safety_event", "margin": eps_m, "sigma": 0.0, "eps": 10.0})
+        trace = simulate(f, sc, seed=0)
+        assert trace.status == "ok"
+        events = np.flatnonzero(trace.updated)
+        h, k, expected = 0.2 - l - (0.1 + l * math.sin(phi)), 0, [0]
+        while lam * h - eps_m > 0:
+            n = math.ceil(eps_m / (lam * (lam * h - eps_m) * dt))
+            h -= (lam * h - eps_m) * n * dt
+            k += n
+            expected.append(k)
+        # the last event sees lam h < eps_m: the filter reverses (v < 0), psi grows, no further event
+        assert events.tolist() == [e for e in expected if e < sc.steps]
+        gaps = np.diff(events) * dt
+        assert gaps.min() == pytest.approx(math.ceil(eps_m / (lam * (lam * (0.2 - l - 0.1 - l * math.sin(phi)) - eps_m)
+                                                              * dt)) * dt)
+    finally:
+        _REGISTERED.pop("straight_test")
+
+
+def test_safety_event_needs_a_filter():
+    sc = build_scenario({**load_suite("paper").scenarios[0][1], "horizon": 0.01})
+    trace = simulate(controllers.make("lqr", trigger={"kind": "safety_event"}), sc, seed=0)
+    assert trace.status == "error" and "needs a cbf_qp filter" in trace.message
+
+
+@pytest.mark.parametrize("suite", ["paper", "robustness"])
+def test_suites_have_the_event_triggered_filter_row(suite):
+    row = dict(load_suite(suite).controllers)["lqr_cbf_qp_et"]
+    assert row["kind"] == "cbf_qp" and row["nominal"] == "lqr" and row["trigger"]["kind"] == "safety_event"
