@@ -1,0 +1,65 @@
+"""CBF-QP filters over random starts inside the lane (the draws of bench_nmpc_lane.py): how many starts lie
+outside the certified set C_l (h_l(0) < 0), which runs leave the geometric lane (all, and among certified
+starts), and the updates and minimum inter-event time of the event-triggered row. No noise, no disturbance.
+
+    python bench/bench_cbf_qp_starts.py [--starts 40] [--horizon 10]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+from datetime import datetime, timezone  # noqa: E402
+
+import numpy as np  # noqa: E402
+from bench_nmpc_lane import REFERENCES, random_start  # noqa: E402
+
+from lanebench.compare.metrics import metrics  # noqa: E402
+from lanebench.compare.simulate import simulate  # noqa: E402
+from lanebench.controllers import make  # noqa: E402
+
+ROWS = {
+    "lqr_cbf_qp, start = fixed": dict(start="fixed"),
+    "lqr_cbf_qp (start = shrink)": dict(),
+    "lqr_cbf_qp_et (shrink)": dict(trigger={"kind": "safety_event", "margin": 0.05, "sigma": 0.1, "eps": 0.02}),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--starts", type=int, default=40)
+    ap.add_argument("--horizon", type=float, default=10.0)
+    args = ap.parse_args()
+    print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.machine()}, load {os.getloadavg()}")
+    print("| reference | row | starts with h_l(0) < 0 | runs leaving the lane | of them certified | min h_l [m] | "
+          "updates (median) | min inter-event [ms] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, ref in REFERENCES.items():
+        rng = np.random.default_rng(12)
+        scenarios = [random_start(ref, rng, args.horizon) for _ in range(args.starts)]
+        for label, params in ROWS.items():
+            uncertified = left = left_certified = 0
+            h_min, updates, gap = np.inf, [], np.inf
+            for sc in scenarios:
+                tr = simulate(make("cbf_qp", nominal="lqr", **params), sc, seed=0)
+                if tr.status != "ok":
+                    raise SystemExit(f"{name} {label}: {tr.status}: {tr.message}")
+                m, d = metrics(tr, sc), tr.diagnostics
+                certified = d["start_certified"] == 1.0
+                uncertified += not certified
+                left += m["violated"]
+                left_certified += m["violated"] and certified
+                h_min = min(h_min, d["h_min"])
+                updates.append(m["updates"])
+                gap = min(gap, m["min_interevent"])
+            print(f"| {name} | {label} | {uncertified}/{len(scenarios)} | {left}/{len(scenarios)} | {left_certified} | "
+                  f"{h_min:.2e} | {np.median(updates):.0f} | {gap * 1e3:.0f} |", flush=True)
+    print(f"load after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
