@@ -4,7 +4,10 @@ implementation of the same problem, measured in the same run on the same sequenc
 The states are those of one closed-loop run of the default ``nmpc`` on the paper's scenario (20 Hz,
 20 s, 400 updates). Each method replays them in order, warm-starting from its own previous solution.
 Accuracy: max |u_0 - u_0*| over the sequence, u_0* from a cold IPOPT solve at tol 1e-10 of the same NLP.
-Finally one 20 s closed-loop run per lane setting is timed end to end.
+The solver comparison with ``--lane soft`` uses the paper-offset lane rows (``lane_offset = "paper"``): the
+geometric rows' frames depend on each method's own previous plan, so the same state sequence would not give
+the same NLP. Finally one 20 s closed-loop run per lane setting (geometric rows included) is timed end to
+end, with the per-update p50 of the engine's timing.
 
     python bench/bench_nmpc.py [--lane off|soft] [--states 400]
 """
@@ -114,17 +117,18 @@ def main():
     args = ap.parse_args()
     problem = Problem.from_scenario(PAPER)
 
-    trace = simulate(make("nmpc", lane=args.lane), PAPER, seed=0)
+    lane = dict(lane=args.lane, lane_offset="paper")
+    trace = simulate(make("nmpc", **lane), PAPER, seed=0)
     idx = np.flatnonzero(trace.updated)[:args.states]
     seq = [(float(trace.t[k]), tuple(trace.x[k])) for k in idx]
 
-    probe = make("nmpc", lane=args.lane)
+    probe = make("nmpc", **lane)
     probe.reset(problem, seed=0)
     u_star = tight_first_controls(probe, seq)
 
     rows = []
     for name, params in METHODS.items():
-        c = make("nmpc", lane=args.lane, **params)
+        c = make("nmpc", **lane, **params)
         c.reset(problem, seed=0)
         us, times = replay(c.update, seq)
         d = c.diagnostics()
@@ -147,13 +151,15 @@ def main():
     for name, solve50, upd50, upd95, err, it, fails in rows:
         print(f"| {name} | {solve50:.3f} | {upd50:.3f} | {upd95:.3f} | {p50 / upd50:.1f}x | {err:.1e} | {it:.2f} | {fails} |")
 
-    print("\n| closed loop, 20 s at 20 Hz (default solver) | wall [s] | updates | failures | status |")
-    print("|---|---|---|---|---|")
-    for lane in ("off", "soft"):
+    print("\n| closed loop, 20 s at 20 Hz (default solver) | wall [s] | update p50 [ms] | updates | failures | status |")
+    print("|---|---|---|---|---|---|")
+    for params in (dict(lane="off"), dict(lane="soft", lane_offset="paper"), dict(lane="hard", lane_offset="paper"),
+                   dict(lane="soft"), dict(lane="hard")):
         t0 = perf_counter()
-        tr = simulate(make("nmpc", lane=lane), PAPER, seed=0)
+        tr = simulate(make("nmpc", **params), PAPER, seed=0)
         wall = perf_counter() - t0
-        print(f"| lane = {lane} | {wall:.2f} | {int(tr.updated.sum())} | {int(tr.diagnostics['failures'])} | {tr.status} |")
+        print(f"| {params} | {wall:.2f} | {np.median(tr.update_time) * 1e3:.3f} | {int(tr.updated.sum())} | "
+              f"{int(tr.diagnostics['failures'])} | {tr.status} |")
 
 
 if __name__ == "__main__":
