@@ -11,12 +11,8 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import platform  # noqa: E402
-from datetime import datetime, timezone  # noqa: E402
-
 import numpy as np  # noqa: E402
-from bench_nmpc_lane import REFERENCES, random_start  # noqa: E402
+from bench_nmpc_lane import scenario_sets  # noqa: E402
 
 from lanebench.compare.metrics import metrics  # noqa: E402
 from lanebench.compare.simulate import simulate  # noqa: E402
@@ -30,17 +26,10 @@ ROWS = {
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--starts", type=int, default=40)
-    ap.add_argument("--horizon", type=float, default=10.0)
-    args = ap.parse_args()
-    print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.machine()}, load {os.getloadavg()}")
-    print("| reference | row | starts with h_l(0) < 0 | runs leaving the lane | of them certified | min h_l [m] | "
-          "updates (median) | min inter-event [ms] |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, ref in REFERENCES.items():
-        rng = np.random.default_rng(12)
-        scenarios = [random_start(ref, rng, args.horizon) for _ in range(args.starts)]
+    sets = scenario_sets(__doc__.splitlines()[0], [
+        "reference", "row", "starts with h_l(0) < 0", "runs leaving the lane", "of them certified", "min h_l [m]",
+        "updates (median)", "min inter-event [ms]"])
+    for name, scenarios in sets:
         for label, params in ROWS.items():
             uncertified = left = left_certified = 0
             h_min, updates, gap = np.inf, [], np.inf

@@ -46,18 +46,27 @@ def random_start(ref, rng, horizon: float) -> Scenario:
     return Scenario(ref, r_hw, x0, Limits.symmetric(6.04, 6.04), horizon=horizon)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def scenario_sets(description: str, columns: list[str]) -> list[tuple[str, list[Scenario]]]:
+    """Parse --starts and --horizon, print the date, machine and load and the header of a Markdown table
+    with these columns, and draw each reference's starts."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--starts", type=int, default=40)
     ap.add_argument("--horizon", type=float, default=10.0)
     args = ap.parse_args()
     print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.machine()}, load {os.getloadavg()}")
-    print("| reference | setting | runs leaving the lane | worst excursion [m] | runs with a failed solve | "
-          "failures | fallbacks | update p50 [ms] |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| " + " | ".join(columns) + " |\n|" + "---|" * len(columns))
+    sets = []
     for name, ref in REFERENCES.items():
         rng = np.random.default_rng(12)
-        scenarios = [random_start(ref, rng, args.horizon) for _ in range(args.starts)]
+        sets.append((name, [random_start(ref, rng, args.horizon) for _ in range(args.starts)]))
+    return sets
+
+
+def main() -> None:
+    sets = scenario_sets(__doc__.splitlines()[0], [
+        "reference", "setting", "runs leaving the lane", "worst excursion [m]", "runs with a failed solve", "failures",
+        "fallbacks", "update p50 [ms]"])
+    for name, scenarios in sets:
         for label, params in SETTINGS.items():
             left, worst, failed, failures, fallbacks, times = 0, 0.0, 0, 0, 0, []
             for sc in scenarios:
