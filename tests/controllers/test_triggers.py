@@ -51,3 +51,13 @@ def test_make_trigger_rejects_bad_specs():
         make_trigger({"kind": "periodic", "rate_hz": 0})
     with pytest.raises(ConfigError, match="trigger"):
         make_trigger({"kind": "periodic", "hz": 5})
+
+
+def test_safety_event_spec_round_trips_and_rejects_a_bad_margin():
+    spec = {"kind": "safety_event", "margin": 0.03, "sigma": 0.2, "eps": 0.01}
+    assert make_trigger(spec).spec() == spec
+    assert make_trigger({"kind": "safety_event"}).spec() == {"kind": "safety_event", "margin": 0.05, "sigma": 0.1,
+                                                             "eps": 0.02}
+    for bad in (0.0, -1.0, math.nan, True):
+        with pytest.raises(ConfigError, match="margin"):
+            make_trigger({"kind": "safety_event", "margin": bad})
