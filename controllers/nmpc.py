@@ -454,7 +454,7 @@ class NMPC(Controller):
 
     def _lane_parameters(self, t: float, x, out: np.ndarray) -> None:
         """The geometric lane block of p (layout in ``OCP``): frames, bounds B_k and M_k (module docstring)."""
-        cfg, N, ref = self.config, self.config.N, self.problem.reference
+        N, ref = self.config.N, self.problem.reference
         if not math.isfinite(x[0] + x[1]):
             out[:] = math.nan
             return
