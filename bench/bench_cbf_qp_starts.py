@@ -2,7 +2,7 @@
 outside the certified set C_l (h_l(0) < 0), which runs leave the geometric lane (all, and among certified
 starts), and the updates and minimum inter-event time of the event-triggered row. No noise, no disturbance.
 
-    python bench/bench_cbf_qp_starts.py [--starts 40] [--horizon 10]
+    python bench/bench_cbf_qp_starts.py [--starts 40] [--horizon 10] [--references ...] [--settings ...]
 """
 
 from __future__ import annotations
@@ -26,11 +26,13 @@ ROWS = {
 
 
 def main() -> None:
-    sets = scenario_sets(__doc__.splitlines()[0], [
+    sets, chosen = scenario_sets(__doc__.splitlines()[0], [
         "reference", "row", "starts with h_l(0) < 0", "runs leaving the lane", "of them certified", "min h_l [m]",
         "updates (median)", "min inter-event [ms]"])
     for name, scenarios in sets:
-        for label, params in ROWS.items():
+        for i, (label, params) in enumerate(ROWS.items()):
+            if chosen and i not in chosen:
+                continue
             uncertified = left = left_certified = 0
             h_min, updates, gap = np.inf, [], np.inf
             for sc in scenarios:

@@ -6,7 +6,7 @@ Each start: a lane half-width r_hw uniform in [0.08, 0.2] m, a path point c(s0) 
 (-0.9, 0.9) r_hw along the path normal there, and a heading error uniform in (-0.3, 0.3) rad from the path
 tangent. Box |v|, |w| <= 6.04, dt = 1 ms. Safety is judged on the plant state at every step (geometric lane).
 
-    python bench/bench_nmpc_lane.py [--starts 40] [--horizon 10]
+    python bench/bench_nmpc_lane.py [--starts 40] [--horizon 10] [--references ellipse sine] [--settings 0 2]
 """
 
 from __future__ import annotations
@@ -46,28 +46,32 @@ def random_start(ref, rng, horizon: float) -> Scenario:
     return Scenario(ref, r_hw, x0, Limits.symmetric(6.04, 6.04), horizon=horizon)
 
 
-def scenario_sets(description: str, columns: list[str]) -> list[tuple[str, list[Scenario]]]:
-    """Parse --starts and --horizon, print the date, machine and load and the header of a Markdown table
-    with these columns, and draw each reference's starts."""
+def scenario_sets(description: str, columns: list[str]) -> tuple[list[tuple[str, list[Scenario]]], list[int]]:
+    """Parse the command line, print the date, machine and load and the header of a Markdown table with these
+    columns; (each chosen reference's random starts, the chosen row indices or [] for all)."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--starts", type=int, default=40)
     ap.add_argument("--horizon", type=float, default=10.0)
+    ap.add_argument("--references", nargs="+", choices=list(REFERENCES), default=list(REFERENCES))
+    ap.add_argument("--settings", nargs="+", type=int, help="indices of the rows to run (default: all)")
     args = ap.parse_args()
     print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.machine()}, load {os.getloadavg()}")
     print("| " + " | ".join(columns) + " |\n|" + "---|" * len(columns))
     sets = []
-    for name, ref in REFERENCES.items():
-        rng = np.random.default_rng(12)
+    for name in args.references:
+        ref, rng = REFERENCES[name], np.random.default_rng(12)
         sets.append((name, [random_start(ref, rng, args.horizon) for _ in range(args.starts)]))
-    return sets
+    return sets, args.settings or []
 
 
 def main() -> None:
-    sets = scenario_sets(__doc__.splitlines()[0], [
+    sets, chosen = scenario_sets(__doc__.splitlines()[0], [
         "reference", "setting", "runs leaving the lane", "worst excursion [m]", "runs with a failed solve", "failures",
         "fallbacks", "update p50 [ms]"])
     for name, scenarios in sets:
-        for label, params in SETTINGS.items():
+        for i, (label, params) in enumerate(SETTINGS.items()):
+            if chosen and i not in chosen:
+                continue
             left, worst, failed, failures, fallbacks, times = 0, 0.0, 0, 0, 0, []
             for sc in scenarios:
                 tr = simulate(make("nmpc", **params), sc, seed=0)
