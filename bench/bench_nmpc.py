@@ -9,7 +9,10 @@ geometric rows' frames depend on each method's own previous plan, so the same st
 the same NLP. Finally one 20 s closed-loop run per lane setting (geometric rows included) is timed end to
 end, with the per-update p50 of the engine's timing.
 
-    python bench/bench_nmpc.py [--lane off|soft] [--states 400]
+    python bench/bench_nmpc.py [--lane off|soft] [--states 400] [--closed-loop-only]
+
+The closed-loop table also gives the per-update p50 in process CPU time (time.process_time), which an
+oversubscribed machine inflates far less than wall time.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import platform  # noqa: E402
 from datetime import datetime, timezone  # noqa: E402
-from time import perf_counter  # noqa: E402
+from time import perf_counter, process_time  # noqa: E402
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
@@ -114,7 +117,11 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lane", choices=["off", "soft"], default="off")
     ap.add_argument("--states", type=int, default=400)
+    ap.add_argument("--closed-loop-only", action="store_true")
     args = ap.parse_args()
+    if args.closed_loop_only:
+        closed_loop()
+        return
     problem = Problem.from_scenario(PAPER)
 
     lane = dict(lane=args.lane, lane_offset="paper")
@@ -151,15 +158,32 @@ def main():
     for name, solve50, upd50, upd95, err, it, fails in rows:
         print(f"| {name} | {solve50:.3f} | {upd50:.3f} | {upd95:.3f} | {p50 / upd50:.1f}x | {err:.1e} | {it:.2f} | {fails} |")
 
-    print("\n| closed loop, 20 s at 20 Hz (default solver) | wall [s] | update p50 [ms] | updates | failures | status |")
-    print("|---|---|---|---|---|---|")
+    closed_loop()
+
+
+def closed_loop():
+    """One 20 s closed-loop run of the paper's scenario per lane setting: wall and CPU time per update."""
+    print(f"\n{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, load {os.getloadavg()}")
+    print("| closed loop, 20 s at 20 Hz (default solver) | wall [s] | update p50 [ms] | update p50 CPU [ms] | updates "
+          "| failures | status |")
+    print("|---|---|---|---|---|---|---|")
     for params in (dict(lane="off"), dict(lane="soft", lane_offset="paper"), dict(lane="hard", lane_offset="paper"),
                    dict(lane="soft"), dict(lane="hard")):
+        c, cpu = make("nmpc", **params), []
+        update = c.update
+
+        def timed(t, x, update=update):
+            t0 = process_time()
+            u = update(t, x)
+            cpu.append(process_time() - t0)
+            return u
+        c.update = timed
         t0 = perf_counter()
-        tr = simulate(make("nmpc", **params), PAPER, seed=0)
+        tr = simulate(c, PAPER, seed=0)
         wall = perf_counter() - t0
-        print(f"| {params} | {wall:.2f} | {np.median(tr.update_time) * 1e3:.3f} | {int(tr.updated.sum())} | "
-              f"{int(tr.diagnostics['failures'])} | {tr.status} |")
+        print(f"| {params} | {wall:.2f} | {np.median(tr.update_time) * 1e3:.3f} | {np.median(cpu) * 1e3:.3f} | "
+              f"{int(tr.updated.sum())} | {int(tr.diagnostics['failures'])} | {tr.status} |")
+    print(f"load after: {os.getloadavg()}")
 
 
 if __name__ == "__main__":
