@@ -1,6 +1,8 @@
 """The ``lanebench`` command line: run suites, list what is available, print tables.
 
-Bad input exits with status 2 and one line naming the file, the field and the value.
+Exit status: 0 done; 1 ``run`` finished but some run ended with status ``error``; 2 bad input (one
+line naming the file, the field and the value; options are checked before anything is printed);
+130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--only", nargs="+", metavar="ID", help="run only these controller, scenario or run ids")
     run.add_argument("--seeds", type=int, metavar="N", help="override the suite's seeds with 0..N-1")
     run.add_argument("--fresh", action="store_true", help="ignore earlier results in the folder")
+    run.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                     help="import MODULE first (e.g. one that @register's a controller); found on sys.path "
+                     "or in the suite file's folder; repeatable")
 
     sub.add_parser("list", help="controllers (with source and status), references and shipped suites")
 
@@ -83,7 +88,7 @@ def cmd_run(args) -> int:
     import pandas as pd
 
     from lanebench.compare.report import record_invocation
-    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite
+    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite, select
     from lanebench.compare.store import summary_row
     from lanebench.compare.suite import load_suite
     from lanebench.compare.tables import comparison, render
@@ -94,10 +99,11 @@ def cmd_run(args) -> int:
         raise LanebenchError(f"--seeds: must be at least 1, got {args.seeds}")
     if args.dask is not None and not dask_available():
         raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
-    suite = load_suite(args.suite, seeds=args.seeds)
+    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports))
+    select(suite.runs(), args.only)  # an unknown --only id fails before anything is written
     out = args.out or Path("lanebench-results") / suite.name
     out.mkdir(parents=True, exist_ok=True)
-    record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh)
+    record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports)
     bar = _Progress()
     try:
         records = run_suite(suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar,
@@ -116,7 +122,7 @@ def cmd_run(args) -> int:
         print(f"lanebench: run {r['run_id']} ({r['scenario_id']} / {r['controller_id']} / seed {r['seed']}): "
               f"{r['status']}: {last}", file=sys.stderr)
     print(f"results: {out}", file=sys.stderr)
-    return 0
+    return 1 if any(r["status"] == "error" for r in records) else 0
 
 
 def cmd_list(args) -> int:
@@ -124,9 +130,11 @@ def cmd_list(args) -> int:
     from lanebench.compare.suite import shipped_suites
     from lanebench.plants import REFERENCES
 
+    entries = sorted(controllers.available(check=True).items())
+    width = max(len(entry.source) for _, entry in entries)
     print("controllers:")
-    for name, entry in sorted(controllers.available(check=True).items()):
-        print(f"  {name:<16} {entry.source:<24} {entry.status}")
+    for name, entry in entries:
+        print(f"  {name:<16} {entry.source:<{width}}  {entry.status}")
     print("references:")
     for kind, cls in REFERENCES.items():
         params = ", ".join(f"{f.name}={f.default}" for f in fields(cls))
@@ -139,19 +147,20 @@ def cmd_list(args) -> int:
 
 def cmd_table(args) -> int:
     from lanebench.compare.tables import DEFAULT_METRICS, comparison, load_summary, render
+    if args.baseline and not args.stats:
+        raise LanebenchError("--baseline: needs --stats")
     summary = load_summary(args.dir)
     if not args.stats:
-        if args.baseline:
-            raise LanebenchError("--baseline: needs --stats")
         print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format), end="")
         return 0
     from lanebench.compare import stats
     metrics = args.metrics or stats.STAT_METRICS
+    pairs = stats.paired(summary, args.baseline, metrics) if args.baseline else None  # fails before printing
     cells, bold = stats.stats_table(stats.describe(summary, metrics), metrics)
-    print(render(cells, args.format, bold), end="")
-    if args.baseline:
-        print()
-        print(render(stats.paired_table(stats.paired(summary, args.baseline, metrics)), args.format), end="")
+    text = render(cells, args.format, bold)
+    if pairs is not None:
+        text += "\n" + render(stats.paired_table(pairs), args.format)
+    print(text, end="")
     return 0
 
 

@@ -24,13 +24,13 @@ from lanebench.compare.tables import load_summary, render
 INVOCATION = "invocation.json"
 
 
-def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
+def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool, imports=()) -> None:
     """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
     out = Path(out)
     text = Path(suite_path).read_bytes()
     atomic_write(out / "suite.toml", text)
     info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
-            "only": list(only) if only else None, "fresh": fresh,
+            "only": list(only) if only else None, "fresh": fresh, "imports": list(imports),
             "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
 
@@ -48,6 +48,8 @@ def reproduce_command(out: Path, suite_name: str) -> str:
     cmd = ["lanebench", "run", info["suite"], "--out", str(out)]
     if info.get("seeds"):
         cmd += ["--seeds", str(info["seeds"])]
+    for module in info.get("imports") or ():
+        cmd += ["--import", module]
     if info.get("only"):
         cmd += ["--only", *info["only"]]
     return " ".join(shlex.quote(c) for c in cmd)
@@ -89,6 +91,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     summary = load_summary(out)
     controllers = list(dict.fromkeys(summary["controller"]))
     baseline = baseline or controllers[0]
+    stats.check_baseline(summary, baseline)
     desc = stats.describe(summary, metrics, seed=seed)
     safety = [m for m in metrics if m in stats.SAFETY_METRICS]
 

@@ -8,6 +8,7 @@ only the runs in flight; rerunning skips the finished ones. Results do not depen
 from __future__ import annotations
 
 import contextlib
+import importlib
 import importlib.util
 import multiprocessing
 import os
@@ -40,6 +41,8 @@ def run_one(spec: RunSpec) -> tuple[dict, object]:
     params = {k: v for k, v in spec.controller.items() if k != "kind"}
     trace = None
     try:
+        for module in spec.imports:  # user modules (--import, kind = "module:Class"): a fresh worker needs them
+            importlib.import_module(module)
         controller = controllers.make(spec.controller["kind"], **params)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})

@@ -133,6 +133,13 @@ def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_
     return pd.DataFrame(rows)
 
 
+def check_baseline(summary: pd.DataFrame, baseline: str) -> None:
+    """LanebenchError unless ``baseline`` is a controller id of these results."""
+    if baseline not in set(summary["controller"]):
+        raise LanebenchError(f"--baseline: no controller {baseline!r} in these results; "
+                             f"known: {', '.join(dict.fromkeys(summary['controller']))}")
+
+
 def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.DataFrame:
     """Each controller vs ``baseline`` per scenario and metric, pairs matched by seed.
 
@@ -140,9 +147,7 @@ def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.Dat
     wilcoxon_stat, p_value, effect (rank-biserial r of controller - baseline; > 0 means the
     controller's values are larger).
     """
-    if baseline not in set(summary["controller"]):
-        raise LanebenchError(f"--baseline: no controller {baseline!r} in these results; "
-                             f"known: {', '.join(dict.fromkeys(summary['controller']))}")
+    check_baseline(summary, baseline)
     done = summary[summary["status"] != "error"]
     rows = []
     for scenario, sgroup in done.groupby("scenario", sort=False):

@@ -6,16 +6,20 @@ A malformed file raises SuiteError naming the file, the field and the bad value.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import math
+import sys
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from lanebench import controllers
+from lanebench.controllers import PluginError, Problem
+from lanebench.controllers.registry import is_path
 from lanebench.plants import Limits, Scenario, make_reference
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
 
@@ -35,6 +39,7 @@ SWEEP_KEYS = ("mode", "draws") + SWEEP_AXES
 SWEEP_STREAM = 104729  # SeedSequence word of the sweep-draw stream
 RUN_SEED_STREAM = 1299709  # SeedSequence word of the per-run seeds
 LIMIT_KEYS = ("v_min", "v_max", "w_min", "w_max")
+PROBLEM_KEYS = ("reference", "lane_half_width", "horizon", "dt", "limits")  # what a Problem is built from
 
 
 class SuiteError(LanebenchError, ValueError):
@@ -54,6 +59,7 @@ class RunSpec:
     case: int = 0  # draw index within the scenario's sweep (0 without a sweep)
     replicate: int = 0  # entry of the suite's seeds this run repeats the draw with
     draw: tuple = ()  # (axis, value) pairs of the sweep draw; empty without a sweep
+    imports: tuple[str, ...] = ()  # modules to import before building the controller (not in the run id)
 
     @property
     def run_id(self) -> str:
@@ -84,13 +90,15 @@ class Suite:
     controllers: tuple[tuple[str, dict], ...]  # (id, resolved controller spec)
     cases: tuple[tuple[Case, ...], ...]  # per scenario: its samples (the row once per seed, or sweep draws x seeds)
     seed: int = 0
+    imports: tuple[str, ...] = ()  # user modules the controllers need (--import, kind = "module:Class")
 
     def runs(self) -> list[RunSpec]:
         """Every run, scenario-major, then controller, then case: a deterministic order.
 
         Paired design: every controller of a scenario runs the same cases (same spec, same seed).
         """
-        return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw)
+        return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw,
+                        self.imports)
                 for (sid, _), scases in zip(self.scenarios, self.cases) for cid, cspec in self.controllers
                 for case in scases]
 
@@ -115,17 +123,32 @@ def resolve_path(name_or_path: str) -> Path:
     return shipped[name_or_path]
 
 
-def load_suite(name_or_path: str, seeds: int | None = None) -> Suite:
-    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1."""
+def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, ...] = ()) -> Suite:
+    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1.
+
+    imports: modules to import first (e.g. ones that ``@register`` controllers). These and the
+    modules of ``kind = "module:Class"`` rows are looked up on sys.path, to which the suite file's
+    folder is appended; each run imports them again before building its controller.
+    """
     path = resolve_path(name_or_path)
+    if path not in shipped_suites().values() and str(path.resolve().parent) not in sys.path:
+        sys.path.append(str(path.resolve().parent))
+    for module in imports:
+        try:
+            importlib.import_module(module)
+        except Exception as exc:
+            raise SuiteError(f"import {module!r} (before loading {path}): {type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SuiteError(f"{path}: not valid TOML: {exc}") from None
     try:
-        return _resolve(data, path, seeds)
+        suite = _resolve(data, path, seeds)
     except (ConfigError, UnknownNameError) as exc:
         raise SuiteError(f"{path}: {exc}") from None
+    paths = [row["kind"].partition(":")[0] for row in data["controllers"] if is_path(row["kind"])]
+    return replace(suite, imports=tuple(dict.fromkeys([*imports, *paths])))
 
 
 def _fail(where: str, field: str, value, reason: str):
@@ -164,6 +187,7 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
     rows = _unique_rows(data, "controllers", _controller)
+    _check_pairs(resolved, rows)
     return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
                  tuple(cases for _, (_, cases) in resolved), suite_seed)
 
@@ -349,15 +373,34 @@ def scenario_spec(s: Scenario) -> dict:
             "allow_outside_start": s.allow_outside_start}
 
 
+def _check_pairs(scenarios: list, rows: list[tuple[str, dict]]) -> None:
+    """Refuse a controller row that cannot work on a scenario case (``Controller.check``).
+
+    Checked once per distinct Problem (x0, noise and disturbance are not part of it).
+    """
+    built = [controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"}) for _, spec in rows]
+    for sid, (_, cases) in scenarios:
+        distinct = {json.dumps([case.spec[k] for k in PROBLEM_KEYS], sort_keys=True): case for case in cases}
+        for case in distinct.values():
+            problem = Problem.from_scenario(build_scenario(case.spec))
+            for i, ((cid, _), ctrl) in enumerate(zip(rows, built)):
+                try:
+                    ctrl.check(problem)
+                except ConfigError as exc:
+                    draw = f", sweep draw {case.index} {dict(case.draw)}" if case.draw else ""
+                    raise ConfigError(f'controllers[{i}] (id "{cid}").{exc.field}', exc.value,
+                                      f'{exc.reason} (scenario "{sid}"{draw})') from None
+
+
 def _controller(where: str, row: dict) -> dict:
     params = {k: v for k, v in row.items() if k not in ("id", "kind")}
     kind = row.get("kind")
     if not isinstance(kind, str):
-        _fail(where, "kind", kind, "must name a registered controller (see `lanebench list`)")
+        _fail(where, "kind", kind, 'must name a registered controller (see `lanebench list`) or a "module:Class"')
     try:
         return controllers.make(kind, **params).resolved()
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
-    except UnknownNameError as exc:
-        raise ConfigError(where + "kind", kind, str(exc)) from None
+    except (UnknownNameError, PluginError) as exc:
+        raise ConfigError(where + "kind", kind, str(exc).splitlines()[0]) from None
 

@@ -49,9 +49,10 @@ class Controller(abc.ABC):
     tuple of floats: cheaper than an array on the per-step path, and ``np.asarray``
     turns it into one where a controller wants that.
 
-    Subclasses set ``name`` (registry key, snake_case) and ``Config`` (a frozen
-    dataclass; required fields have no default) and implement ``update``.
-    ``default_trigger`` is the trigger spec used when none is configured.
+    Subclasses set ``Config`` (a frozen dataclass; required fields have no default) and
+    implement ``update``; ``name`` (the registry key) is set by the registry. ``check``
+    refuses a scenario the configuration cannot work on; ``default_trigger`` is the
+    trigger spec used when none is configured.
     """
 
     name: ClassVar[str]
@@ -71,6 +72,12 @@ class Controller(abc.ABC):
     def resolved(self) -> dict:
         """Everything that defines this controller: name, config and trigger, as plain data."""
         return {"kind": self.name, **config_dict(self.config), "trigger": self.trigger.spec()}
+
+    def check(self, problem: Problem) -> None:
+        """Raise ConfigError (field, value, reason) if this configuration cannot work on ``problem``.
+
+        Called for every scenario of a suite when it is loaded, and by the engine before ``reset``.
+        """
 
     def reset(self, problem: Problem, *, seed: int) -> None:
         """Prepare a run: store the problem, build solvers, seed the RNG. Call super().reset()."""

@@ -282,12 +282,21 @@ class CBFQP(Controller):
                                       + ", ".join(qpsolvers.available_solvers))
             object.__setattr__(self, "nominal_params", _resolve_nominal(self.nominal, self.nominal_params))
 
-    def reset(self, problem: Problem, *, seed: int) -> None:
-        super().reset(problem, seed=seed)
+    def check(self, problem: Problem) -> None:
+        """The look-ahead point must fit in the lane (l < r_hw); the nominal must accept the problem."""
         cfg = self.config
         r_hw = problem.lane.half_width
         if cfg.barrier == "lookahead" and cfg.lookahead >= r_hw:
             raise ConfigError("lookahead", cfg.lookahead, f"must be below the lane half-width r_hw = {r_hw} m")
+        try:
+            make(cfg.nominal, **cfg.nominal_params).check(problem)
+        except ConfigError as exc:
+            raise ConfigError(f"nominal_params.{exc.field}", exc.value, exc.reason) from None
+
+    def reset(self, problem: Problem, *, seed: int) -> None:
+        super().reset(problem, seed=seed)
+        cfg = self.config
+        r_hw = problem.lane.half_width
         self._nominal = make(cfg.nominal, **cfg.nominal_params)
         self._nominal.reset(problem, seed=seed)
         lim = problem.limits

@@ -283,13 +283,16 @@ class NMPC(Controller):
         if trigger is None:
             self.trigger = make_trigger({"kind": "periodic", "rate_hz": 1.0 / self.config.delta})
 
+    def check(self, problem: Problem) -> None:
+        """With a lane constraint, the tightened lane r_hw - lane_margin must be wider than 0."""
+        if self.config.lane != "off" and problem.lane.half_width - self.config.lane_margin <= 0:
+            raise ConfigError("lane_margin", self.config.lane_margin,
+                              f"must be below the lane half-width r_hw = {problem.lane.half_width} m")
+
     def reset(self, problem: Problem, *, seed: int) -> None:
         super().reset(problem, seed=seed)
         cfg = self.config
         bound = problem.lane.half_width - cfg.lane_margin
-        if cfg.lane != "off" and bound <= 0:
-            raise ConfigError("lane_margin", cfg.lane_margin,
-                              f"must be below the lane half-width {problem.lane.half_width} m")
         lim = problem.limits
         self._ocp = ocp = transcribe(cfg.N, cfg.delta, cfg.substeps, cfg.Q, cfg.R, lim.lower, lim.upper,
                                      cfg.lane, bound, cfg.slack_weight)

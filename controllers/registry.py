@@ -1,20 +1,28 @@
-"""Controller registry: built-ins (lazy), ``@register`` and entry-point plugins.
+"""Controller registry: built-ins (lazy), ``@register``, entry-point plugins and ``module:Class`` paths.
 
 Built-ins are ``"module:Class"`` strings, so importing ``controllers`` never imports
 casadi or osqp. Plugins come from the entry-point group ``lanebench.controllers``
 and are imported only when used; one that fails to load is listed with its error,
 never hidden.
+
+The registry name is the class's name: a class without a ``name`` attribute gets it on
+load, and one whose own ``name`` differs is an error. A name claimed by two different
+classes (a plugin reusing a built-in's name, two plugins, ``@register`` of a taken name)
+is an error wherever it is used, unless ``register(name, override=True)`` replaced it.
+A kind ``"package.module:Class"`` names a class by its import path, without registration.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import re
+import sys
 import traceback
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
-from lanebench.plants.errors import LanebenchError, UnknownNameError
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
 
 ENTRY_POINT_GROUP = "lanebench.controllers"
 
@@ -25,16 +33,28 @@ _BUILTINS = {
     "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
 }
 _REGISTERED: dict[str, type] = {}
+_OVERRIDES: set[str] = set()  # names registered with override=True
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
+_PATH = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
 
 
 class PluginError(LanebenchError, ImportError):
-    """A registered controller could not be loaded."""
+    """A registered controller could not be loaded, or its name is ambiguous."""
+
+
+def _path(target: str | type) -> str:
+    """``module:Class`` of a class, or the target string itself."""
+    return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+
+
+def is_path(kind: str) -> bool:
+    """Whether ``kind`` is a ``package.module:Class`` import path rather than a registry name."""
+    return bool(_PATH.match(kind))
 
 
 @dataclass
 class Entry:
-    """One registered controller: ``source`` is builtin, registered or plugin:<distribution>."""
+    """One registered controller: ``source`` is builtin, registered:<module>, plugin:<distribution> or path."""
 
     name: str
     source: str
@@ -42,46 +62,113 @@ class Entry:
     error: str | None = None
 
     def load(self) -> type:
-        if isinstance(self.target, type):
-            return self.target
-        module, _, attr = self.target.partition(":")
-        try:
-            cls = getattr(importlib.import_module(module), attr)
-        except Exception as exc:
-            self.error = f"{type(exc).__name__}: {exc}"
-            raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "
-                              f"{self.error}\n{traceback.format_exc()}") from exc
+        if self.error is not None:
+            raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
+        cls = self.target
+        if isinstance(cls, str):
+            module, _, attr = cls.partition(":")
+            try:
+                cls = importlib.import_module(module)
+                for part in attr.split("."):
+                    cls = getattr(cls, part)
+            except Exception as exc:
+                self.error = f"{type(exc).__name__}: {exc}"
+                raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "
+                                  f"{self.error}\n{traceback.format_exc()}") from exc
+        self.error = self._misfit(cls)
+        if self.error is not None:
+            raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
+        if "name" not in vars(cls):
+            cls.name = self.name
+        return cls
+
+    def _misfit(self, cls) -> str | None:
+        """Why ``cls`` cannot be this entry's controller, or None."""
         from lanebench.controllers.base import Controller
         if not (isinstance(cls, type) and issubclass(cls, Controller)):
-            self.error = f"{self.target} is not a Controller subclass"
-            raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
-        return cls
+            return f"{_path(self.target)} is not a Controller subclass"
+        own = vars(cls).get("name")
+        if own is None or own == self.name or (self.source == "path" and _REGISTERED.get(own) is cls):
+            return None
+        return (f"{cls.__qualname__}.name = {own!r} differs from its registry name {self.name!r}; "
+                "remove the name attribute (the registry sets it) or make them equal")
 
     @property
     def status(self) -> str:
         return "ok" if self.error is None else f"broken: {self.error}"
 
 
-def register(name: str):
-    """Class decorator: make a Controller subclass available as ``name``."""
-    if not _SNAKE.match(name):
-        raise ValueError(f"controller name {name!r} must be snake_case")
+@functools.lru_cache(maxsize=4)
+def _entry_points(search_path: tuple[str, ...]):
+    """The group's entry points, scanned once per sys.path (a scan costs several ms)."""
+    return entry_points(group=ENTRY_POINT_GROUP)
+
+
+def _claims() -> dict[str, list[Entry]]:
+    """Every claim on every name: built-ins, then entry points, then ``@register``; one per class."""
+    claims: dict[str, list[Entry]] = {}
+
+    def add(entry: Entry) -> None:
+        found = claims.setdefault(entry.name, [])
+        if all(_path(e.target) != _path(entry.target) for e in found):
+            found.append(entry)
+
+    for name, target in _BUILTINS.items():
+        add(Entry(name, "builtin", target))
+    for ep in _entry_points(tuple(sys.path)):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        bad = None if _SNAKE.match(ep.name) else "the entry-point name must be snake_case"
+        add(Entry(ep.name, f"plugin:{dist}", ep.value, bad))
+    for name, cls in _REGISTERED.items():
+        add(Entry(name, f"registered:{cls.__module__}", cls))
+    return claims
+
+
+def register(name: str, *, override: bool = False):
+    """Class decorator: make a Controller subclass available as ``name`` (sets ``cls.name``).
+
+    A name already claimed by another class (a built-in, a plugin, an earlier ``register``)
+    raises ConfigError, unless ``override=True``: then this class replaces it everywhere.
+    """
+    if not isinstance(name, str) or not _SNAKE.match(name):
+        raise ConfigError("name", name, "a controller name must be snake_case")
 
     def deco(cls):
+        own = vars(cls).get("name")
+        if own is not None and own != name:
+            raise ConfigError("name", own, f"{cls.__qualname__} is registered as {name!r}: "
+                              "remove the name attribute (register sets it) or make them equal")
+        if _BUILTINS.get(name) == _path(cls):  # a built-in's module naming its class
+            cls.name = name
+            return cls
+        taken = [e for e in _claims().get(name, []) if _path(e.target) != _path(cls)]
+        if taken and not override:
+            raise ConfigError("name", name, f"is taken by {taken[0].source} ({_path(taken[0].target)}); "
+                              f"register({name!r}, override=True) replaces it")
         cls.name = name
         _REGISTERED[name] = cls
+        if override:
+            _OVERRIDES.add(name)
         return cls
     return deco
 
 
 def available(check: bool = False) -> dict[str, Entry]:
-    """Every controller by name; with ``check``, each is loaded and broken ones carry their error."""
-    entries = {name: Entry(name, "builtin", target) for name, target in _BUILTINS.items()}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        dist = ep.dist.name if ep.dist is not None else "?"
-        entries.setdefault(ep.name, Entry(ep.name, f"plugin:{dist}", ep.value))
-    for name, cls in _REGISTERED.items():
-        entries.setdefault(name, Entry(name, "registered", cls))
+    """Every controller by name; with ``check``, each is loaded and broken ones carry their error.
+
+    A name claimed by two classes is listed once, as its first claim, with the conflict as its error.
+    """
+    entries = {}
+    for name, found in _claims().items():
+        if name in _OVERRIDES:
+            cls = _REGISTERED[name]
+            entries[name] = Entry(name, f"registered:{cls.__module__} (override)", cls)
+        elif len(found) > 1:
+            who = ", ".join(f"{e.source} ({_path(e.target)})" for e in found)
+            entries[name] = Entry(name, found[0].source, found[0].target,
+                                  f"name claimed by {len(found)} classes: {who}; uninstall or rename one")
+        else:
+            entries[name] = found[0]
     if check:
         for entry in entries.values():
             try:
@@ -92,7 +179,9 @@ def available(check: bool = False) -> dict[str, Entry]:
 
 
 def get(name: str) -> type:
-    """The Controller class registered as ``name``."""
+    """The Controller class registered as ``name``, or at the import path ``"package.module:Class"``."""
+    if is_path(name):
+        return Entry(name, "path", name).load()
     entries = available()
     if name not in entries:
         raise UnknownNameError("controller", name, list(entries))

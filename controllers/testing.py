@@ -14,6 +14,7 @@ import re
 import numpy as np
 
 from lanebench.controllers.base import Controller, Problem
+from lanebench.controllers.registry import is_path
 from lanebench.plants import Ellipse, Limits, Scenario
 from lanebench.plants.errors import ConfigError, LanebenchError
 
@@ -60,8 +61,12 @@ def check_controller(cls: type, params: dict | None = None) -> None:
     params = dict(params or {})
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
         raise ConformanceError(f"{cls!r} is not a Controller subclass")
-    if not re.match(r"^[a-z][a-z0-9_]*$", getattr(cls, "name", "") or ""):
-        raise ConformanceError(f"{cls.__name__}.name = {getattr(cls, 'name', None)!r} is not snake_case")
+    name = getattr(cls, "name", None)
+    if name is None:
+        raise ConformanceError(f"{cls.__name__} has no name: check the class the registry returns, "
+                               "check_controller(lanebench.controllers.get(NAME))")
+    if not (re.match(r"^[a-z][a-z0-9_]*$", name) or is_path(name)):
+        raise ConformanceError(f"{cls.__name__}.name = {name!r} is neither snake_case nor a module:Class path")
     if not (dataclasses.is_dataclass(cls.Config) and cls.Config.__dataclass_params__.frozen):
         raise ConformanceError(f"{cls.name}: Config must be a frozen dataclass")
     try:

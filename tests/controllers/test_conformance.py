@@ -1,11 +1,16 @@
-"""The conformance kit over every registered controller, built-in or plugin."""
+"""The conformance kit over the built-ins and the example plugin.
+
+Only these: a third-party plugin installed in the environment, broken or not, is not the project's
+to test (test_registry checks that broken ones are listed).
+"""
 
 import pytest
 
 from lanebench import controllers
+from lanebench.controllers.registry import _BUILTINS
 from lanebench.controllers.testing import ConformanceError, check_controller
 
-NAMES = sorted(controllers.available())
+NAMES = sorted(_BUILTINS) + ["kanayama"]
 
 
 @pytest.mark.parametrize("name", NAMES)

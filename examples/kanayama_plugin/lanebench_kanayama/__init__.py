@@ -11,9 +11,7 @@ from lanebench.controllers import Controller
 from lanebench.plants import ConfigError
 
 
-class Kanayama(Controller):
-    name = "kanayama"
-
+class Kanayama(Controller):  # no name attribute: the registry names it after its entry point
     @dataclass(frozen=True)
     class Config:
         """k_x [1/s], k_y [1/m^2], k_th [1/m]: positive gains."""
