@@ -40,6 +40,13 @@ class NoConfig:
     """Config of a controller without parameters."""
 
 
+class _PathName:
+    """``name`` of a class the registry has not named: its import path ``module:Class``."""
+
+    def __get__(self, obj, cls) -> str:
+        return f"{cls.__module__}:{cls.__qualname__}"
+
+
 class Controller(abc.ABC):
     """One instance per run. The engine calls, in order:
 
@@ -50,12 +57,13 @@ class Controller(abc.ABC):
     turns it into one where a controller wants that.
 
     Subclasses set ``Config`` (a frozen dataclass; required fields have no default) and
-    implement ``update``; ``name`` (the registry key) is set by the registry. ``check``
+    implement ``update``; ``name`` (the registry key) is set by the registry, and is the
+    class's ``module:Class`` path until then. ``check``
     refuses a scenario the configuration cannot work on; ``default_trigger`` is the
     trigger spec used when none is configured.
     """
 
-    name: ClassVar[str]
+    name: ClassVar[str] = _PathName()
     Config: ClassVar[type] = NoConfig
     default_trigger: ClassVar[dict] = {"kind": "every_step"}
 

@@ -78,7 +78,7 @@ class Entry:
         self.error = self._misfit(cls)
         if self.error is not None:
             raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
-        if "name" not in vars(cls):
+        if "name" not in vars(cls) and self.source != "path":  # a path is the name the class has already
             cls.name = self.name
         return cls
 

@@ -53,7 +53,7 @@ def _closed_loop(ctrl: Controller, problem: Problem, x0, seed: int, steps: int =
 def check_controller(cls: type, params: dict | None = None) -> None:
     """Check ``cls`` (configured with ``params``) against the Controller contract.
 
-    Name is snake_case; Config is a frozen dataclass; unknown keys raise ConfigError; the
+    name is snake_case (or a module:Class path); Config is a frozen dataclass; unknown keys raise ConfigError; the
     config round-trips through ``resolved()``; inputs have shape (2,) and are finite over a
     short closed loop on the paper's ellipse; the same seed gives the same inputs;
     diagnostics() returns numbers.
@@ -61,12 +61,8 @@ def check_controller(cls: type, params: dict | None = None) -> None:
     params = dict(params or {})
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
         raise ConformanceError(f"{cls!r} is not a Controller subclass")
-    name = getattr(cls, "name", None)
-    if name is None:
-        raise ConformanceError(f"{cls.__name__} has no name: check the class the registry returns, "
-                               "check_controller(lanebench.controllers.get(NAME))")
-    if not (re.match(r"^[a-z][a-z0-9_]*$", name) or is_path(name)):
-        raise ConformanceError(f"{cls.__name__}.name = {name!r} is neither snake_case nor a module:Class path")
+    if not (re.match(r"^[a-z][a-z0-9_]*$", cls.name) or is_path(cls.name)):
+        raise ConformanceError(f"{cls.__name__}.name = {cls.name!r} is neither snake_case nor a module:Class path")
     if not (dataclasses.is_dataclass(cls.Config) and cls.Config.__dataclass_params__.frozen):
         raise ConformanceError(f"{cls.name}: Config must be a frozen dataclass")
     try:

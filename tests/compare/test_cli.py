@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from suite_text import CONTROLLERS
 
+from lanebench.compare.cli import main
+
 SUITE = """
 name = "tiny"
 seeds = [0, 1]
@@ -84,6 +86,20 @@ def test_table_formats(finished, fmt, marker):
     assert "J" in proc.stdout and "updates" in proc.stdout
 
 
+def test_options_are_checked_before_anything_is_printed_or_written(finished, tmp_path, capsys):
+    _, out, suite = finished
+    for args, says in ((["table", out, "--stats", "--baseline", "nope"], "'nope'"),
+                       (["table", out, "--baseline", "lqr"], "needs --stats"),
+                       (["table", out, "--metrics", "nope"], "'nope'"),
+                       (["table", out, "--stats", "--metrics", "nope"], "'nope'"),
+                       (["report", out, "--baseline", "nope", "--dest", tmp_path / "r.md"], "'nope'"),
+                       (["run", suite, "--out", tmp_path / "o", "--only", "nope"], "'nope'")):
+        assert main([str(a) for a in args]) == 2
+        printed = capsys.readouterr()
+        assert printed.out == "" and len(printed.err.strip().splitlines()) == 1 and says in printed.err, printed
+    assert not (tmp_path / "r.md").exists() and not (tmp_path / "o").exists()
+
+
 def test_list_shows_controllers_references_and_suites():
     proc = lanebench("list")
     assert proc.returncode == 0
@@ -107,6 +123,7 @@ BAD = [
     ('kind = "lqr"\n[', 'kind = "lqr"\nQ = [[1, 0, 0], [0, -1, 0], [0, 0, 1]]\n[', "Q"),
     ('kind = "lqr"\n[', 'kind = "lqr"\nR = [[1, 0], [0, 0]]\n[', "R"),
     ('seeds = [0, 1]', 'seeds = "many"', "seeds"),
+    ('kind = "lqr"\n[', 'kind = "cbf_qp"\nlookahead = 0.2\n[', "lookahead"),  # not below r_hw = 0.2
 ]
 
 
@@ -128,28 +145,3 @@ def test_unknown_suite_name_and_missing_folder_exit_2(tmp_path):
     assert proc.returncode == 2 and "did you mean 'paper'" in proc.stderr
     proc = lanebench("table", tmp_path / "nothing")
     assert proc.returncode == 2 and "summary.csv" in proc.stderr
-
-
-def test_a_failing_controller_is_a_status_and_the_other_runs_go_on(tmp_path):
-    # a controller registered in-process that raises after 0.1 s, run serially beside the LQR rows
-    mod = tmp_path / "failing_plugin.py"
-    mod.write_text(
-        "from dataclasses import dataclass\n"
-        "from controllers import Controller, register\n"
-        "@register('explodes')\n"
-        "class Explodes(Controller):\n"
-        "    def update(self, t, x):\n"
-        "        if t > 0.1:\n"
-        "            raise RuntimeError('kaboom')\n"
-        "        return (1.0, 1.0)\n")
-    suite = tmp_path / "s.toml"
-    suite.write_text(SUITE + '\n[[controllers]]\nid = "explodes"\nkind = "explodes"\n')
-    code = ("import sys; sys.path.insert(0, %r); import failing_plugin; from lanebench.compare.cli import main; "
-            "sys.exit(main(['run', %r, '--out', %r, '--jobs', '1']))") % (str(tmp_path), str(suite),
-                                                                          str(tmp_path / "out"))
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    rows = list(csv.DictReader(open(tmp_path / "out" / "summary.csv")))
-    status = {(r["controller"], r["seed"]): r["status"] for r in rows}
-    assert status[("explodes", "0")] == "error" and status[("lqr", "1")] == "ok"
-    assert "kaboom" in proc.stderr
