@@ -72,9 +72,7 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
     held = (0.0, 0.0)
     k = 0
     try:
-        problem = Problem.from_scenario(scenario)
-        controller.check(problem)
-        controller.reset(problem, seed=seed)
+        controller.reset(Problem.from_scenario(scenario), seed=seed)
         due, sample, advance = controller.due, controller.sample, controller.advance
         for k in range(N):
             t = k * dt

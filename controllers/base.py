@@ -84,11 +84,12 @@ class Controller(abc.ABC):
     def check(self, problem: Problem) -> None:
         """Raise ConfigError (field, value, reason) if this configuration cannot work on ``problem``.
 
-        Called for every scenario of a suite when it is loaded, and by the engine before ``reset``.
+        Called for every scenario of a suite when it is loaded, and by ``reset``.
         """
 
     def reset(self, problem: Problem, *, seed: int) -> None:
-        """Prepare a run: store the problem, build solvers, seed the RNG. Call super().reset()."""
+        """Prepare a run: check the problem, store it, build solvers, seed the RNG. Call super().reset()."""
+        self.check(problem)
         self.problem = problem
         self.rng = np.random.default_rng(seed)
         self.trigger.reset(problem)

@@ -54,7 +54,7 @@ def test_each_sweep_draw_is_checked_and_the_failing_one_named(tmp_path):
     assert len(go().runs()) == 9  # without a lane constraint the margin is unused
 
 
-def test_the_engine_checks_too_and_records_the_refusal_as_an_error():
+def test_reset_checks_too_and_the_engine_records_the_refusal_as_an_error():
     scenario = Scenario(reference=Ellipse(), lane_half_width=0.2, x0=(1.1, 0.2, 0.0), horizon=0.1,
                         limits=Limits.symmetric(6.04, 6.04))
     trace = simulate(make("cbf_qp", lookahead=0.3), scenario)
