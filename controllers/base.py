@@ -57,10 +57,9 @@ class Controller(abc.ABC):
     turns it into one where a controller wants that.
 
     Subclasses set ``Config`` (a frozen dataclass; required fields have no default) and
-    implement ``update``; ``name`` (the registry key) is set by the registry, and is the
-    class's ``module:Class`` path until then. ``check``
-    refuses a scenario the configuration cannot work on; ``default_trigger`` is the
-    trigger spec used when none is configured.
+    implement ``update``. ``name`` (the registry key) is set by the registry; until then it is
+    the class's ``module:Class`` path. ``check`` refuses a scenario the configuration cannot
+    work on; ``default_trigger`` is the trigger spec used when none is configured.
     """
 
     name: ClassVar[str] = _PathName()
