@@ -189,6 +189,9 @@ def main(argv: list[str] | None = None) -> int:
     except LanebenchError as exc:
         print(f"lanebench: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # outside a sweep (which handles its own): nothing to keep
+        print("lanebench: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # output piped into head and friends
         sys.stderr.close()
         return 0

@@ -47,6 +47,12 @@ class _PathName:
         return f"{cls.__module__}:{cls.__qualname__}"
 
 
+def own_name(cls: type) -> str | None:
+    """The name a class sets itself (in its body or through the registry), or None."""
+    name = vars(cls).get("name")
+    return name if isinstance(name, str) else None
+
+
 class Controller(abc.ABC):
     """One instance per run. The engine calls, in order:
 
@@ -65,6 +71,11 @@ class Controller(abc.ABC):
     name: ClassVar[str] = _PathName()
     Config: ClassVar[type] = NoConfig
     default_trigger: ClassVar[dict] = {"kind": "every_step"}
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "name" not in vars(cls):  # never inherit a registered parent's name
+            cls.name = _PathName()
 
     def __init__(self, config=None, *, trigger: dict | Trigger | None = None, **params):
         if config is not None and params:

@@ -22,6 +22,7 @@ import traceback
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
+from lanebench.controllers.base import Controller, own_name
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
 
 ENTRY_POINT_GROUP = "lanebench.controllers"
@@ -78,16 +79,15 @@ class Entry:
         self.error = self._misfit(cls)
         if self.error is not None:
             raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
-        if "name" not in vars(cls) and self.source != "path":  # a path is the name the class has already
+        if own_name(cls) is None and self.source != "path":  # a path is the name the class has already
             cls.name = self.name
         return cls
 
     def _misfit(self, cls) -> str | None:
         """Why ``cls`` cannot be this entry's controller, or None."""
-        from lanebench.controllers.base import Controller
         if not (isinstance(cls, type) and issubclass(cls, Controller)):
             return f"{_path(self.target)} is not a Controller subclass"
-        own = vars(cls).get("name")
+        own = own_name(cls)
         if own is None or own == self.name or (self.source == "path" and _REGISTERED.get(own) is cls):
             return None
         return (f"{cls.__qualname__}.name = {own!r} differs from its registry name {self.name!r}; "
@@ -134,7 +134,7 @@ def register(name: str, *, override: bool = False):
         raise ConfigError("name", name, "a controller name must be snake_case")
 
     def deco(cls):
-        own = vars(cls).get("name")
+        own = own_name(cls)
         if own is not None and own != name:
             raise ConfigError("name", own, f"{cls.__qualname__} is registered as {name!r}: "
                               "remove the name attribute (register sets it) or make them equal")

@@ -9,6 +9,7 @@ import pytest
 
 from lanebench import controllers
 from lanebench.controllers import Controller, PluginError, register
+from lanebench.controllers.base import own_name
 from lanebench.controllers.registry import _OVERRIDES, _REGISTERED
 from lanebench.plants import ConfigError
 
@@ -75,7 +76,7 @@ def test_broken_plugin_is_listed_with_its_error(tmp_path, monkeypatch):
 def test_a_class_without_a_name_is_named_by_the_registry_or_by_its_path():
     assert Constant.name == f"{__name__}:Constant"  # not registered yet: its import path
     path = f"{__name__}:Constant"
-    assert controllers.get(path) is Constant and "name" not in vars(Constant)
+    assert controllers.get(path) is Constant and own_name(Constant) is None
     ctrl = controllers.make(path, v=0.5)
     assert ctrl.resolved() == {"kind": path, "v": 0.5, "trigger": {"kind": "every_step"}}
     with pytest.raises(PluginError, match="has no attribute 'Nope'"):
@@ -89,13 +90,23 @@ def test_a_class_without_a_name_is_named_by_the_registry_or_by_its_path():
         del Constant.name
 
 
+def test_an_unregistered_subclass_of_a_builtin_does_not_inherit_its_name():
+    from lanebench.controllers.lqr import LQR
+
+    class Slower(LQR):
+        pass
+
+    assert LQR.name == "lqr" and Slower.name == f"{__name__}:{Slower.__qualname__}"
+    assert Slower().resolved()["kind"] == Slower.name
+
+
 def test_register_refuses_a_builtin_name_and_a_conflicting_name_attribute_unless_overridden():
     class Other(Constant):
         pass
 
     with pytest.raises(ConfigError, match="'lqr'.*taken by builtin.*override=True"):
         register("lqr")(Other)
-    assert "name" not in vars(Other) and controllers.get("lqr").__name__ == "LQR"
+    assert own_name(Other) is None and controllers.get("lqr").__name__ == "LQR"
 
     class Named(Constant):
         name = "named"
