@@ -68,7 +68,7 @@ class Controller(abc.ABC):
     work on; ``default_trigger`` is the trigger spec used when none is configured.
     """
 
-    name: ClassVar[str] = _PathName()
+    name: ClassVar[str] = _PathName()  # type: ignore[assignment]  # a str on every class
     Config: ClassVar[type] = NoConfig
     default_trigger: ClassVar[dict] = {"kind": "every_step"}
 
