@@ -14,7 +14,6 @@ report is typed by hand except the fixed prose; every number comes from the stor
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -30,7 +29,8 @@ from lanebench import controllers
 from lanebench.compare.cli import main as lanebench
 from lanebench.compare.runner import run_suite
 from lanebench.compare.store import read_runs
-from lanebench.compare.suite import build_scenario, load_suite
+from lanebench.compare.suite import load_suite
+from lanebench.plants import Scenario, cost
 
 SEEDS = 10
 PAPER_ROWS = ("et_adp", "et_adp_cbf", "adp_periodic")
@@ -197,12 +197,11 @@ delta = inf), and the guards end the run at the first non-finite value, see the 
 def initial_barrier() -> tuple[float, float]:
     """h_cbf (paper mode) and B = k_p s / h at the paper's x0, as the controller evaluates them."""
     from lanebench.controllers.base import Problem
-    scenario = build_scenario(load_suite("paper").scenarios[0][1])
+    scenario = Scenario.from_spec(load_suite("paper").scenarios[0][1])
     ctrl = controllers.make("et_adp")
     ctrl.reset(Problem.from_scenario(scenario), seed=0)
     h = ctrl._observe(0.0, tuple(scenario.x0))[12]
-    s = 0.5 + 0.5 * math.cos(math.pi * h / scenario.lane_half_width)
-    return h, ctrl.config.k_p * s / h
+    return h, ctrl.config.k_p * cost.schedule(h, scenario.lane_half_width)[0] / h
 
 
 def where(p: pd.DataFrame, cid: str, value: float) -> str:
@@ -217,7 +216,7 @@ def where(p: pd.DataFrame, cid: str, value: float) -> str:
 def drift_ms(q: float = 50) -> float:
     """Time [ms] for the feedforward u_ss(t) alone to drift by gamma from u_ss(t_k): percentile q over a period."""
     suite = load_suite("paper")
-    scenario = build_scenario(suite.scenarios[0][1])
+    scenario = Scenario.from_spec(suite.scenarios[0][1])
     gamma = controllers.get("et_adp").Config().gamma
     t = np.arange(0.0, scenario.reference.period, scenario.dt)
     rate = np.linalg.norm(np.gradient(scenario.reference.feedforwards(t), scenario.dt, axis=0), axis=1)
@@ -267,7 +266,6 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=None)
     ap.add_argument("--fresh", action="store_true", help="rerun every run instead of resuming (after a code change)")
     args = ap.parse_args()
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     paper_dir, abl_dir = args.out / "paper", args.out / "ablations"
     run_suite(load_suite("paper", seeds=SEEDS), paper_dir, jobs=args.jobs, only=PAPER_ROWS, fresh=args.fresh)
     run_suite(load_suite("paper-ablations"), abl_dir, jobs=args.jobs, fresh=args.fresh)
@@ -309,7 +307,7 @@ Python {platform.python_version()}). Do not edit by hand: rerun the command. Raw
 
 Setting: the paper's Sec. V and Table I (ellipse r1 = 1.3 m, r2 = 1 m, omega = 0.8 rad/s, r_hw = 0.2 m,
 x0 = (1.1, 0.2, 0), 20 s at dt = 1 ms, alpha_1 = 0.004, alpha_2 = 0.08, alpha = 5, gamma = 0.001,
-ubar = (5, 5), Q = I, R = I, l_N = 23, k_p = 3.5, c = 1, weights U[0, 1] from the run's seed, probing for
+ubar = (5, 5), Q = I, R = I, l_N = 23, k_p = {cost.K_P:g}, c = {cost.C:g}, weights U[0, 1] from the run's seed, probing for
 10 s). Choices the paper leaves open are the defaults of `et_adp` (see its docstring and the README
 section); the ablation table varies each of them. "Updates" for the paper rows are feedback events
 (eq. 36 firings, the `events` diagnostic; equal to the actuator updates of the trace for these rows).

@@ -20,8 +20,8 @@ import numpy as np
 from lanebench import controllers
 from lanebench.controllers import PluginError, Problem
 from lanebench.controllers.registry import is_path
-from lanebench.plants import Limits, Scenario, make_reference
-from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
+from lanebench.plants import Scenario, make_reference
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_keys, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
 SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
@@ -155,12 +155,6 @@ def _fail(where: str, field: str, value, reason: str):
     raise ConfigError(f"{where}{field}", value, reason)
 
 
-def _check_keys(where: str, table: dict, known) -> None:
-    for key in table:
-        if key not in known:
-            _fail(where, key, table[key], f"unknown key{did_you_mean(key, list(known))}; known: {', '.join(known)}")
-
-
 def _check_finite(where: str, value) -> None:
     """Reject NaN and Inf anywhere in the file (TOML allows nan and inf literals)."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -172,7 +166,7 @@ def _check_finite(where: str, value) -> None:
 
 def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     _check_finite("", data)
-    _check_keys("", data, SUITE_KEYS)
+    check_keys(data, SUITE_KEYS)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:
         _fail("", "name", name, "must be a non-empty string")
@@ -183,7 +177,7 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     defaults = data.get("scenario_defaults", {})
     if not isinstance(defaults, dict):
         _fail("", "scenario_defaults", defaults, "must be a table")
-    _check_keys("scenario_defaults.", defaults, [k for k in SCENARIO_KEYS if k != "id"])
+    check_keys(defaults, [k for k in SCENARIO_KEYS if k != "id"], "scenario_defaults.")
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
     rows = _unique_rows(data, "controllers", _controller)
@@ -201,7 +195,7 @@ def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ..
         return spec, tuple(Case(0, s, s, spec) for s in seeds)
     if not isinstance(sweep, dict):
         _fail(where, "sweep", sweep, "must be a table")
-    _check_keys(where + "sweep.", sweep, SWEEP_KEYS)
+    check_keys(sweep, SWEEP_KEYS, where + "sweep.")
     if "x0" not in base and isinstance(base.get("reference"), dict) and "kind" in base["reference"]:
         base["x0"] = _apply_draw(base, {"offset": 0.0})["x0"]  # on the centreline at t = 0
     spec = _scenario(base, where)
@@ -332,7 +326,7 @@ def _unique_rows(data: dict, key: str, resolve) -> list[tuple[str, dict]]:
 
 def _scenario(row: dict, where: str) -> dict:
     """Validate a scenario row by building it; return its resolved spec (all defaults filled in)."""
-    _check_keys(where, row, SCENARIO_KEYS)
+    check_keys(row, SCENARIO_KEYS, where)
     for key in ("reference", "lane_half_width", "x0", "limits"):
         if key not in row:
             _fail(where, key, None, "is required")
@@ -342,35 +336,12 @@ def _scenario(row: dict, where: str) -> dict:
     limits = row["limits"]
     if not isinstance(limits, dict):
         _fail(where, "limits", limits, "must be a table with v_max and w_max (and optionally v_min, w_min)")
-    _check_keys(where + "limits.", limits, LIMIT_KEYS)
+    check_keys(limits, LIMIT_KEYS, where + "limits.")
     try:
-        scenario = build_scenario({k: v for k, v in row.items() if k != "id"})
+        scenario = Scenario.from_spec({k: v for k, v in row.items() if k != "id"})
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
-    return scenario_spec(scenario)
-
-
-def build_scenario(spec: dict) -> Scenario:
-    """A Scenario from a (resolved or raw) scenario spec without ``id``."""
-    spec = dict(spec)
-    ref = dict(spec.pop("reference"))
-    lim = dict(spec.pop("limits"))
-    for key in ("v_max", "w_max"):
-        if key not in lim:
-            raise ConfigError(f"limits.{key}", None, "is required")
-    neg = lambda v: -v if isinstance(v, (int, float)) and not isinstance(v, bool) else v  # noqa: E731
-    limits = Limits(lim.get("v_min", neg(lim["v_max"])), lim["v_max"], lim.get("w_min", neg(lim["w_max"])), lim["w_max"])
-    return Scenario(reference=make_reference(ref.pop("kind"), **ref), limits=limits, **spec)
-
-
-def scenario_spec(s: Scenario) -> dict:
-    """The resolved, JSON-friendly spec of a scenario (``build_scenario`` inverts it)."""
-    lim = s.limits
-    return {"reference": s.reference.params(), "lane_half_width": s.lane_half_width, "x0": list(s.x0),
-            "horizon": s.horizon, "dt": s.dt,
-            "limits": {"v_min": lim.v_min, "v_max": lim.v_max, "w_min": lim.w_min, "w_max": lim.w_max},
-            "noise_std": list(s.noise_std), "disturbance": list(s.disturbance),
-            "allow_outside_start": s.allow_outside_start}
+    return scenario.to_spec()
 
 
 def _check_pairs(scenarios: list, rows: list[tuple[str, dict]]) -> None:
@@ -382,7 +353,7 @@ def _check_pairs(scenarios: list, rows: list[tuple[str, dict]]) -> None:
     for sid, (_, cases) in scenarios:
         distinct = {json.dumps([case.spec[k] for k in PROBLEM_KEYS], sort_keys=True): case for case in cases}
         for case in distinct.values():
-            problem = Problem.from_scenario(build_scenario(case.spec))
+            problem = Problem.from_scenario(Scenario.from_spec(case.spec))
             for i, ((cid, _), ctrl) in enumerate(zip(rows, built)):
                 try:
                     ctrl.check(problem)

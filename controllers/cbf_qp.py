@@ -46,7 +46,8 @@ import scipy.sparse as sp
 
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.registry import make, register
-from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_number
+from lanebench.plants.frames import to_frame
 
 # OSQP's default (0) adapts its step size rho on a time-based schedule, which for this 3-variable
 # QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.
@@ -261,14 +262,11 @@ class CBFQP(Controller):
 
         def __post_init__(self):
             for name in ("lookahead", "lam", "eps_abs", "eps_rel", "tol"):
-                if getattr(self, name) <= 0:
-                    raise ConfigError(name, getattr(self, name), "must be positive")
+                check_number(name, getattr(self, name), "positive")
             if min(self.H) <= 0:
                 raise ConfigError("H", list(self.H), "both weights must be positive")
-            if self.slack_weight < 0:
-                raise ConfigError("slack_weight", self.slack_weight, "must be >= 0 (0 = hard CBF row)")
-            if self.slack_linear < 0:
-                raise ConfigError("slack_linear", self.slack_linear, "must be >= 0")
+            check_number("slack_weight", self.slack_weight, "non-negative")  # 0 = hard CBF row
+            check_number("slack_linear", self.slack_linear, "non-negative")
             if self.max_iter < 1:
                 raise ConfigError("max_iter", self.max_iter, "must be at least 1")
             if self.solver != "osqp":
@@ -329,7 +327,7 @@ class CBFQP(Controller):
         c, s = math.cos(x[2]), math.sin(x[2])
         px, py = x[0] + l * c, x[1] + l * s
         cx, cy, tx, ty = self._project(px, py)
-        d = -ty * (px - cx) + tx * (py - cy)
+        d = to_frame(px - cx, py - cy, tx, ty)[1]
         sg = 1.0 if d >= 0.0 else -1.0
         # dh/dt = -sgn(d) n' p_l',  n = (-ty, tx),  p_l' = v (c, s) + l w (-s, c)
         return self._r_hw - l - abs(d), -sg * (tx * s - ty * c), -sg * l * (tx * c + ty * s), 0.0
@@ -340,10 +338,10 @@ class CBFQP(Controller):
         w_d = ref.feedforward(t)[1]
         cd, sd = math.cos(thd), math.sin(thd)
         ex, ey = x[0] - xd, x[1] - yd
-        e_lat = -sd * ex + cd * ey
+        e_lon, e_lat = to_frame(ex, ey, cd, sd)
         sg = 1.0 if e_lat >= 0.0 else -1.0
         # h' = -sgn(e_lat) (v sin(th - th_d) - w_d e_lon): no w term
-        return self._r_hw - abs(e_lat), -sg * math.sin(x[2] - thd), 0.0, sg * w_d * (cd * ex + sd * ey)
+        return self._r_hw - abs(e_lat), -sg * math.sin(x[2] - thd), 0.0, sg * w_d * e_lon
 
     def _project(self, px: float, py: float) -> tuple[float, float, float, float]:
         """Closest path point to (px, py) as (c_x, c_y, t_x, t_y), warm-started from the last step;
@@ -358,7 +356,7 @@ class CBFQP(Controller):
         u = self._nominal.sample(t, x)
         return self.filter_input(t, x, (float(u[0]), float(u[1])))
 
-    def filter_input(self, t: float, x, u_nom) -> np.ndarray:
+    def filter_input(self, t: float, x, u_nom) -> tuple[float, float]:
         """The filtered input (v [m/s], w [rad/s]) for the nominal input u_nom at time t [s], state x."""
         counts = self._counts
         counts["solves"] += 1
@@ -391,9 +389,9 @@ class CBFQP(Controller):
         if abs(v - vc) + abs(w - wc) > 1e-9:
             counts["modified"] += 1
         self._prev = (v, w)
-        return np.array([v, w])
+        return v, w
 
-    def _fallback(self, u_nom, cause: str, message: str) -> np.ndarray:
+    def _fallback(self, u_nom, cause: str, message: str) -> tuple[float, float]:
         self._counts[cause] += 1
         kind = self.config.fallback
         if kind == "previous" and self._prev is not None:
@@ -408,7 +406,7 @@ class CBFQP(Controller):
             self._warned.add(cause)
             warnings.warn(f"cbf_qp: {message}; applied fallback {kind!r} (counted in diagnostics, "
                           "further warnings of this kind suppressed for this run)", RuntimeWarning, stacklevel=2)
-        return np.array(u, dtype=float)
+        return float(u[0]), float(u[1])
 
     def advance(self, t, x, u_applied, dt):
         self._nominal.advance(t, x, u_applied, dt)

@@ -55,8 +55,8 @@ def test_readme_minimal_suite_and_module_class_row_run_as_written(project):
         from my_ctrl import MyTracker
 
         from lanebench.compare import metrics, simulate
-        from lanebench.compare.suite import build_scenario
-        scenario = build_scenario(recs["mine"]["scenario"])
+        from lanebench.plants import Scenario
+        scenario = Scenario.from_spec(recs["mine"]["scenario"])
         direct = metrics(simulate(MyTracker(gain=2.0), scenario, seed=0), scenario)
     finally:
         sys.path.remove(str(proj))
