@@ -88,8 +88,10 @@ class Entry:
         if not (isinstance(cls, type) and issubclass(cls, Controller)):
             return f"{_path(self.target)} is not a Controller subclass"
         own = own_name(cls)
-        if own is None or own == self.name or (self.source == "path" and _REGISTERED.get(own) is cls):
+        if own is None or own == self.name:
             return None
+        if self.source == "path" and any(_path(e.target) == _path(cls) for e in _claims().get(own, [])):
+            return None  # a class the registry knows by its name, here by its path: it keeps the name
         return (f"{cls.__qualname__}.name = {own!r} differs from its registry name {self.name!r}; "
                 "remove the name attribute (the registry sets it) or make them equal")
 

@@ -90,6 +90,15 @@ def test_a_class_without_a_name_is_named_by_the_registry_or_by_its_path():
         del Constant.name
 
 
+def test_a_registered_class_named_by_its_path_keeps_its_registry_name():
+    from lanebench.controllers.lqr import LQR
+
+    assert controllers.get("lanebench.controllers.lqr:LQR") is LQR
+    assert controllers.make("lanebench.controllers.lqr:LQR").resolved()["kind"] == "lqr"
+    kanayama = controllers.get("kanayama")  # an entry point's class
+    assert controllers.get("lanebench_kanayama:Kanayama") is kanayama and kanayama.name == "kanayama"
+
+
 def test_an_unregistered_subclass_of_a_builtin_does_not_inherit_its_name():
     from lanebench.controllers.lqr import LQR
 
