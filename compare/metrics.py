@@ -2,20 +2,79 @@
 
 Integrals use the rectangle rule on the N steps: the state at each step's start and the
 input held over it, times dt. Lane safety is judged on the geometric lane (true closest
-path point), whatever lane a controller itself uses.
+path point), whatever lane a controller itself uses. ``METRICS`` is the one table of what each
+metric is (label, unit, direction, timing); the store, tables, stats, report and plots read it.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import xlogy
 
 from lanebench.compare.simulate import Trace
 from lanebench.plants import Scenario
+from lanebench.plants.cost import actuator_penalty, barrier_penalty
+from lanebench.plants.frames import wrap_array
 
-K_P = 3.5  # barrier gain k_p of B(z) = k_p s(z) / h (Table I / Sec. V)
+
+@dataclass(frozen=True)
+class Metric:
+    """One metric of the result contract: its key, table label, unit, direction and kind.
+
+    higher_is_better: the direction tables and stats mark as best (lower otherwise);
+    timing: measured with perf_counter, so it depends on the machine and its load;
+    group: safety, tracking, cost, resources or actuators; in_summary: a column of summary.csv;
+    rate: a per-run bool that tables summarise as the fraction of runs (others: the median).
+    """
+
+    name: str
+    label: str
+    unit: str = ""
+    higher_is_better: bool = False
+    timing: bool = False
+    group: str = ""
+    in_summary: bool = True
+    rate: bool = False
+
+    @property
+    def header(self) -> str:
+        """Table header: the label with its unit, e.g. ``time out [s]``."""
+        return f"{self.label} [{self.unit}]" if self.unit else self.label
+
+
+METRICS: tuple[Metric, ...] = (
+    Metric("steps", "steps", group="run", in_summary=False),
+    Metric("horizon_done", "simulated", "s", group="run", in_summary=False),
+    Metric("violated", "violation rate", group="safety", rate=True),
+    Metric("time_outside", "time out", "s", group="safety"),
+    Metric("max_excursion", "max exc.", "m", group="safety"),
+    Metric("min_margin", "min margin", "m", higher_is_better=True, group="safety"),
+    Metric("first_violation", "first violation", "s", higher_is_better=True, group="safety"),
+    Metric("rms_pos", "RMS pos", "m", group="tracking"),
+    Metric("rms_heading", "RMS heading", "rad", group="tracking"),
+    Metric("final_pos", "final pos", "m", group="tracking"),
+    Metric("J_quad", "J_quad", group="cost"),
+    Metric("J_paper", "J_paper", group="cost"),
+    Metric("updates", "updates", group="resources"),
+    Metric("reduction_pct", "reduction", "%", higher_is_better=True, group="resources"),
+    Metric("min_interevent", "min gap", "s", higher_is_better=True, group="resources"),
+    Metric("median_interevent", "median gap", "s", higher_is_better=True, group="resources"),
+    Metric("compute_p50_ms", "p50 update", "ms", timing=True, group="resources"),
+    Metric("compute_p95_ms", "p95 update", "ms", timing=True, group="resources"),
+    Metric("compute_max_ms", "max update", "ms", timing=True, group="resources"),
+    Metric("due_us", "trigger check", "us", timing=True, group="resources"),
+    Metric("compute_total_s", "compute", "s", timing=True, group="resources"),
+    Metric("saturated_frac", "saturated", group="actuators"),
+    Metric("max_abs_v", "max |v|", "m/s", group="actuators"),
+    Metric("max_abs_w", "max |w|", "rad/s", group="actuators"),
+)
+"""Every metric ``metrics()`` returns, in summary.csv's column order."""
+METRIC = {m.name: m for m in METRICS}
+SUMMARY_METRICS = tuple(m.name for m in METRICS if m.in_summary)
+TIMING = frozenset(m.name for m in METRICS if m.timing)
+
 METRIC_Q = np.eye(3)  # Q = I3 of Table I
 METRIC_R = np.eye(2)  # R = I2 of Table I
 
@@ -23,36 +82,15 @@ METRIC_R = np.eye(2)  # R = I2 of Table I
 def tracking_error(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     """World-frame error (x - x_d [m], y - y_d [m], wrapped theta - theta_d [rad]), shape (n, 3)."""
     e = x - x_ref
-    e[:, 2] = np.remainder(e[:, 2] + np.pi, 2 * np.pi) - np.pi
+    e[:, 2] = wrap_array(e[:, 2])
     return e
-
-
-def actuator_penalty(u_mm: np.ndarray, ubar, r=(1.0, 1.0)) -> np.ndarray:
-    """R_u(u_mm) of eq. 17 in closed form, per row of u_mm (n, 2); inf where |u_i| > ubar_i.
-
-    2 r ubar int_0^u atanh(s / ubar) ds = r ubar^2 [(1 + z) ln(1 + z) + (1 - z) ln(1 - z)], z = u / ubar,
-    which is finite (2 ln 2 r ubar^2) at |u| = ubar itself.
-    """
-    ubar = np.asarray(ubar, dtype=float)
-    z = u_mm / ubar
-    inside = np.abs(z) <= 1
-    zc = np.where(inside, z, 0.0)
-    terms = np.asarray(r) * ubar ** 2 * (xlogy(1 + zc, 1 + zc) + xlogy(1 - zc, 1 - zc))
-    return np.where(inside, terms, np.inf).sum(axis=1)
-
-
-def barrier_penalty(h: np.ndarray, r_hw: float, k_p: float = K_P) -> np.ndarray:
-    """B = k_p s / h with s = (1 + cos(pi h / r_hw)) / 2 (Sec. IV-C); inf where h <= 0."""
-    hp = np.where(h > 0, h, 1.0)
-    return np.where(h > 0, k_p * 0.5 * (1 + np.cos(np.pi * hp / r_hw)) / hp, np.inf)
 
 
 def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:
     """Every metric of the result contract for one trace; NaN where a metric has no value."""
     dt, N, r_hw = scenario.dt, trace.steps, scenario.lane_half_width
     out: dict[str, float] = {"steps": N, "horizon_done": N * dt}
-    d = scenario.lane.offsets(trace.x, trace.t, "geometric")
-    h = r_hw - np.abs(d)
+    h = scenario.lane.margins(trace.x)
     outside = h[:N] < 0
     first = np.flatnonzero(h < 0)
     out.update(
@@ -97,4 +135,4 @@ def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:
         max_abs_v=float(np.abs(trace.u[:, 0]).max()) if N else math.nan,
         max_abs_w=float(np.abs(trace.u[:, 1]).max()) if N else math.nan,
     )
-    return out
+    return {m.name: out[m.name] for m in METRICS}

@@ -25,9 +25,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from lanebench.compare.metrics import METRIC  # noqa: E402
 from lanebench.compare.tables import numeric  # noqa: E402
-from lanebench.compare.store import load_trace  # noqa: E402
-from lanebench.compare.suite import build_scenario  # noqa: E402
+from lanebench.compare.store import load_trace, run_ids, run_path, trace_path, traces_dir  # noqa: E402
+from lanebench.plants import Scenario  # noqa: E402
 from lanebench.plants.errors import LanebenchError  # noqa: E402
 
 FORMATS = ("png", "pdf")
@@ -38,15 +39,14 @@ BAND = (10, 90)  # percentiles of the margin band
 
 def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
     """The record and the trace arrays of one stored run."""
-    out = Path(out)
-    path = out / "runs" / f"{run_id}.json"
+    path = run_path(out, run_id)
     if not path.is_file():
-        known = sorted(p.stem for p in (out / "runs").glob("*.json"))
+        known = run_ids(out)
         hint = f"; known: {', '.join(known[:8])}{' ...' if len(known) > 8 else ''}" if known else ""
         raise LanebenchError(f"--run: no run {run_id!r} in {out}{hint}")
     record = json.loads(path.read_text())
-    if not (out / "traces" / f"{run_id}.npz").is_file():
-        raise LanebenchError(f"run {run_id} has no trace in {out / 'traces'} (status {record.get('status')})")
+    if not trace_path(out, run_id).is_file():
+        raise LanebenchError(f"run {run_id} has no trace in {traces_dir(out)} (status {record.get('status')})")
     return record, load_trace(out, run_id)
 
 
@@ -75,7 +75,7 @@ def lane_boundaries(reference, half_width: float, s: np.ndarray):
 
 def trajectory_figure(record: dict, trace: dict):
     """Fig. 2: the robot's path in the lane."""
-    scenario = build_scenario(record["scenario"])
+    scenario = Scenario.from_spec(record["scenario"])
     ref = scenario.reference
     t_end = float(trace["t"][-1]) if len(trace["t"]) > 1 else scenario.horizon
     span = min(t_end, ref.period) if ref.closed else t_end
@@ -154,23 +154,21 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
     """
     curves: dict[tuple[str, str], tuple[np.ndarray, list]] = {}
     scenarios: dict[str, object] = {}
-    records_dir = Path(out) / "runs"
     for row in summary[summary["status"] != "error"].itertuples(index=False):
         key = (row.scenario, row.controller)
-        if not (Path(out) / "traces" / f"{row.run_id}.npz").is_file():
+        if not trace_path(out, row.run_id).is_file():
             continue
-        record = json.loads((records_dir / f"{row.run_id}.json").read_text())
+        record = json.loads(run_path(out, row.run_id).read_text())
         spec = json.dumps(record["scenario"], sort_keys=True)
         if spec not in scenarios:
-            scenarios[spec] = build_scenario(record["scenario"])
+            scenarios[spec] = Scenario.from_spec(record["scenario"])
         scenario = scenarios[spec]
         if key not in curves:
             curves[key] = (np.linspace(0.0, scenario.horizon, MARGIN_POINTS), [])
         grid, rows = curves[key]
         tr = load_trace(out, row.run_id)
         k = np.minimum(np.round(grid / scenario.dt).astype(int), len(tr["t"]) - 1)
-        d = scenario.lane.offsets(tr["x"][k], tr["t"][k], "geometric")
-        margin = scenario.lane_half_width - np.abs(d)
+        margin = scenario.lane.margins(tr["x"][k])
         margin[grid > tr["t"][-1] + 0.5 * scenario.dt] = np.nan
         rows.append(margin)
     return {key: (grid, np.array(rows)) for key, (grid, rows) in curves.items()}
@@ -229,8 +227,8 @@ def pareto_figure(summary: pd.DataFrame):
             v = np.array([x for x in values if np.isfinite(x) and x > 0])
             if len(v) and v.max() > 10 * v.min():
                 axis("log")
-        ax.set_xlabel("updates (median)")
-        ax.set_ylabel("J_quad (median)")
+        ax.set_xlabel(f"{METRIC['updates'].header} (median)")
+        ax.set_ylabel(f"{METRIC['J_quad'].header} (median)")
         ax.set_title(scenario, fontsize=9)
         ax.grid(alpha=0.3, which="both")
     fig.colorbar(sc, ax=axes[0].tolist(), label="violation rate")

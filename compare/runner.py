@@ -8,6 +8,7 @@ only the runs in flight; rerunning skips the finished ones. Results do not depen
 from __future__ import annotations
 
 import contextlib
+import importlib
 import importlib.util
 import multiprocessing
 import os
@@ -15,32 +16,48 @@ import signal
 import threading
 import traceback
 import warnings
+from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable
 
+import lanebench
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
+from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import finished_ids, provenance, read_runs, write_run, write_summary
-from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_scenario
+from lanebench.compare.store import (finished_records, forget, read_runs, remove_stale_temporaries, write_run,
+                                     write_summary)
+from lanebench.compare.suite import RunSpec, Suite, SuiteError
+from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
 
 
-def run_one(spec: RunSpec) -> tuple[dict, object]:
+def _build(spec: dict):
+    """The controller of a resolved controller spec (``kind`` and its config keys)."""
+    return controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"})
+
+
+def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     """Run one spec; return its record and trace (None if the controller could not be built).
 
+    code: the run's code fingerprint (``provenance.fingerprint``) as ``run_suite`` computed it before the
+        workers started (default: computed here). Spawned and Dask workers import the code again, so a
+        file edited meanwhile leaves a fingerprint older than the code that ran: the run is redone next
+        time, never kept as current.
     A controller that fails to build or to run is a status in the record, never an exception.
     """
     record = {"run_id": spec.run_id, "suite": spec.suite, "scenario_id": spec.scenario_id,
               "controller_id": spec.controller_id, "seed": spec.seed, "case": spec.case,
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
-    scenario = build_scenario(spec.scenario)
-    params = {k: v for k, v in spec.controller.items() if k != "kind"}
+    scenario = Scenario.from_spec(spec.scenario)
     trace = None
     try:
-        controller = controllers.make(spec.controller["kind"], **params)
+        for module in spec.imports:  # user modules (--import, kind = "module:Class"): a fresh worker needs them
+            importlib.import_module(module)
+        controller = _build(spec.controller)
+        record["fingerprint"] = code if code is not None else fingerprint(controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
     else:
@@ -50,15 +67,14 @@ def run_one(spec: RunSpec) -> tuple[dict, object]:
     return record, trace
 
 
-def execute(spec: RunSpec, out: Path | None = None) -> dict:
+def execute(spec: RunSpec, out: Path | None = None, code: dict | None = None) -> dict:
     """Run one spec; store it under ``out`` if given (trace, then record); return its record."""
-    record, trace = run_one(spec)
+    record, trace = run_one(spec, code)
     if out is not None:
         write_run(Path(out), record, trace)
     return record
 
 
-SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 DASK_CONNECT_TIMEOUT = "10s"  # to reach a remote scheduler
 DASK_INSTALL_HINT = 'dask is not installed: pip install "lanebench[dask]" (or pip install "dask[distributed]")'
 
@@ -73,8 +89,8 @@ def _single_threaded_children():
 
     Set in this process's environment while workers start, since BLAS reads it at import.
     """
-    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-    os.environ.update(SINGLE_THREAD_ENV)
+    saved = {k: os.environ.get(k) for k in lanebench.SINGLE_THREAD_ENV}
+    os.environ.update(lanebench.SINGLE_THREAD_ENV)
     try:
         yield
     finally:
@@ -102,22 +118,36 @@ def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
     return [r for r in runs if {r.controller_id, r.scenario_id, r.run_id} & wanted]
 
 
-def _remove_stale_temporaries(out: Path) -> None:
-    """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
-    for folder in (out / "runs", out / "traces"):
-        for tmp in folder.glob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
+def _current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
+    """The code fingerprint of each controller row as the code stands now (None: it cannot be built)."""
+    code = {}
+    for r in runs:
+        if r.controller_id not in code:
+            try:
+                code[r.controller_id] = fingerprint(_build(r.controller))
+            except Exception:  # the run will record the failure as its status
+                code[r.controller_id] = None
+    return code
 
 
-def _forget(out: Path, run_ids: Iterable[str]) -> None:
-    for rid in run_ids:
-        (out / "runs" / f"{rid}.json").unlink(missing_ok=True)
-        (out / "traces" / f"{rid}.npz").unlink(missing_ok=True)
+def _stale(stored: dict | None, current: dict | None) -> str | None:
+    return "the controller cannot be built now" if current is None else stale_reason(stored, current)
+
+
+def _stale_message(stale: dict[str, str]) -> str:
+    reasons = Counter(stale.values())
+    n = len(stale)
+    return (f"rerunning {n} finished run{'s' * (n != 1)} whose code fingerprint does not match the current code: "
+            + "; ".join(f"{reason} ({count})" for reason, count in reasons.most_common()))
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=3)
 
 
 def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterable[str] | None = None,
               fresh: bool = False, progress: Callable[[int, int], None] | None = None,
-              dask: str | None = None) -> list[dict]:
+              dask: str | None = None, notify: Callable[[str], None] | None = None) -> list[dict]:
     """Run every (selected) run of ``suite`` into ``out``; return the records in suite order.
 
     jobs: worker processes (default: all cores, at most one per run; 1 runs serially in this process);
@@ -126,18 +156,25 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
         workers send record and trace back and this process writes them, so no shared disk is needed.
     fresh: delete the selected runs' earlier results first and rerun them.
     progress: called as progress(done, total) at the start and after each run.
+    notify: called with one line saying how many finished runs are rerun because their code fingerprint
+        (``provenance``) differs from the current code, and why (default: ``warnings.warn``).
     Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
     finished ones (errored runs are rerun). KeyboardInterrupt cancels the queued runs and propagates;
     in a process pool the runs in flight finish and are stored first, on Dask they are cancelled.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _remove_stale_temporaries(out)
+    remove_stale_temporaries(out)
     runs = select(suite.runs(), only)
     if fresh:
-        _forget(out, (r.run_id for r in runs))
-    done = finished_ids(out)
-    todo = [r for r in runs if r.run_id not in done]
+        forget(out, (r.run_id for r in runs))
+    code = _current_code(runs)
+    done = finished_records(out)
+    stale = {r.run_id: reason for r in runs if r.run_id in done
+             and (reason := _stale(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
+    if stale:
+        (notify or _warn)(_stale_message(stale))
+    todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
     total, count = len(runs), len(runs) - len(todo)
     if progress:
         progress(count, total)
@@ -150,18 +187,17 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
 
     workers = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
     if dask is not None:
-        _run_dask(todo, out, dask, jobs, finished)
+        _run_dask(todo, out, dask, jobs, finished, code)
     elif todo and workers == 1:
-        import lanebench
         if not lanebench.BLAS_SINGLE_THREADED:
             warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
                           "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
                           stacklevel=2)
         for spec in todo:
-            execute(spec, out)
+            execute(spec, out, code[spec.controller_id])
             finished()
     elif todo:
-        _run_pool(todo, out, workers, finished)
+        _run_pool(todo, out, workers, finished, code)
     by_id = {r["run_id"]: r for r in read_runs(out)}
     records = [by_id[r.run_id] for r in runs if r.run_id in by_id]
     ours = {r["run_id"] for r in records}
@@ -171,23 +207,23 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
 
 def _pool_context():
     """Forked workers where the platform has fork and this process runs no other thread: they start
-    with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
-    about 2 s each). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
+    with the controller modules the suite load imported, casadi and osqp included (spawned ones
+    re-import them; python-control, imported by the first Riccati solve, is imported by each worker
+    either way). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
     get one BLAS thread from the environment."""
-    import lanebench
     if ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
             and lanebench.BLAS_SINGLE_THREADED):  # forked workers inherit the parent's BLAS threads
         return multiprocessing.get_context("fork")
     return multiprocessing.get_context("spawn")
 
 
-def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None]) -> None:
+def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None], code: dict) -> None:
     """The local process pool (one BLAS thread per worker, SIGINT left to the parent)."""
     ctx = _pool_context()
     with _single_threaded_children():
         pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
         try:
-            pending = {pool.submit(execute, spec, out) for spec in todo}
+            pending = {pool.submit(execute, spec, out, code[spec.controller_id]) for spec in todo}
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
@@ -214,7 +250,8 @@ def dask_available() -> bool:
     return importlib.util.find_spec("distributed") is not None
 
 
-def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, finished: Callable[[], None]) -> None:
+def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, finished: Callable[[], None],
+              code: dict) -> None:
     """Dask: ``address`` is ``"local"`` (a LocalCluster of ``jobs`` single-threaded worker processes)
     or a scheduler address. Workers return (record, trace); this process stores each as it arrives
     and drops it, so memory stays flat however many runs there are."""
@@ -235,7 +272,8 @@ def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, fi
                 client = stack.enter_context(Client(address, timeout=DASK_CONNECT_TIMEOUT))
             except (OSError, TimeoutError, ValueError) as exc:
                 raise LanebenchError(f"--dask: cannot reach a Dask scheduler at {address!r}: {exc}") from None
-        futures = [client.submit(run_one, spec, key=f"lanebench-{spec.run_id}", pure=False) for spec in todo]
+        futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
+                   for spec in todo]
         try:
             for fut in as_completed(futures):
                 record, trace = fut.result()

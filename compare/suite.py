@@ -6,18 +6,22 @@ A malformed file raises SuiteError naming the file, the field and the bad value.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import math
+import sys
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from lanebench import controllers
-from lanebench.plants import Limits, Scenario, make_reference
-from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, did_you_mean
+from lanebench.controllers import PluginError, Problem
+from lanebench.controllers.registry import is_path
+from lanebench.plants import Scenario, make_reference
+from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_keys, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
 SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
@@ -35,6 +39,7 @@ SWEEP_KEYS = ("mode", "draws") + SWEEP_AXES
 SWEEP_STREAM = 104729  # SeedSequence word of the sweep-draw stream
 RUN_SEED_STREAM = 1299709  # SeedSequence word of the per-run seeds
 LIMIT_KEYS = ("v_min", "v_max", "w_min", "w_max")
+PROBLEM_KEYS = ("reference", "lane_half_width", "horizon", "dt", "limits")  # what a Problem is built from
 
 
 class SuiteError(LanebenchError, ValueError):
@@ -54,6 +59,7 @@ class RunSpec:
     case: int = 0  # draw index within the scenario's sweep (0 without a sweep)
     replicate: int = 0  # entry of the suite's seeds this run repeats the draw with
     draw: tuple = ()  # (axis, value) pairs of the sweep draw; empty without a sweep
+    imports: tuple[str, ...] = ()  # modules to import before building the controller (not in the run id)
 
     @property
     def run_id(self) -> str:
@@ -84,13 +90,15 @@ class Suite:
     controllers: tuple[tuple[str, dict], ...]  # (id, resolved controller spec)
     cases: tuple[tuple[Case, ...], ...]  # per scenario: its samples (the row once per seed, or sweep draws x seeds)
     seed: int = 0
+    imports: tuple[str, ...] = ()  # user modules the controllers need (--import, kind = "module:Class")
 
     def runs(self) -> list[RunSpec]:
         """Every run, scenario-major, then controller, then case: a deterministic order.
 
         Paired design: every controller of a scenario runs the same cases (same spec, same seed).
         """
-        return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw)
+        return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw,
+                        self.imports)
                 for (sid, _), scases in zip(self.scenarios, self.cases) for cid, cspec in self.controllers
                 for case in scases]
 
@@ -115,27 +123,36 @@ def resolve_path(name_or_path: str) -> Path:
     return shipped[name_or_path]
 
 
-def load_suite(name_or_path: str, seeds: int | None = None) -> Suite:
-    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1."""
+def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, ...] = ()) -> Suite:
+    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1.
+
+    imports: modules to import first (e.g. ones that ``@register`` controllers). These and the
+    modules of ``kind = "module:Class"`` rows are looked up on sys.path, to which the suite file's
+    folder is appended; each run imports them again before building its controller.
+    """
     path = resolve_path(name_or_path)
+    if path not in shipped_suites().values() and str(path.resolve().parent) not in sys.path:
+        sys.path.append(str(path.resolve().parent))
+    for module in imports:
+        try:
+            importlib.import_module(module)
+        except Exception as exc:
+            raise SuiteError(f"import {module!r} (before loading {path}): {type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SuiteError(f"{path}: not valid TOML: {exc}") from None
     try:
-        return _resolve(data, path, seeds)
+        suite = _resolve(data, path, seeds)
     except (ConfigError, UnknownNameError) as exc:
         raise SuiteError(f"{path}: {exc}") from None
+    paths = [row["kind"].partition(":")[0] for row in data["controllers"] if is_path(row["kind"])]
+    return replace(suite, imports=tuple(dict.fromkeys([*imports, *paths])))
 
 
 def _fail(where: str, field: str, value, reason: str):
     raise ConfigError(f"{where}{field}", value, reason)
-
-
-def _check_keys(where: str, table: dict, known) -> None:
-    for key in table:
-        if key not in known:
-            _fail(where, key, table[key], f"unknown key{did_you_mean(key, list(known))}; known: {', '.join(known)}")
 
 
 def _check_finite(where: str, value) -> None:
@@ -149,7 +166,7 @@ def _check_finite(where: str, value) -> None:
 
 def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     _check_finite("", data)
-    _check_keys("", data, SUITE_KEYS)
+    check_keys(data, SUITE_KEYS)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:
         _fail("", "name", name, "must be a non-empty string")
@@ -160,10 +177,11 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     defaults = data.get("scenario_defaults", {})
     if not isinstance(defaults, dict):
         _fail("", "scenario_defaults", defaults, "must be a table")
-    _check_keys("scenario_defaults.", defaults, [k for k in SCENARIO_KEYS if k != "id"])
+    check_keys(defaults, [k for k in SCENARIO_KEYS if k != "id"], "scenario_defaults.")
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
     rows = _unique_rows(data, "controllers", _controller)
+    _check_pairs(resolved, rows)
     return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
                  tuple(cases for _, (_, cases) in resolved), suite_seed)
 
@@ -177,7 +195,7 @@ def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ..
         return spec, tuple(Case(0, s, s, spec) for s in seeds)
     if not isinstance(sweep, dict):
         _fail(where, "sweep", sweep, "must be a table")
-    _check_keys(where + "sweep.", sweep, SWEEP_KEYS)
+    check_keys(sweep, SWEEP_KEYS, where + "sweep.")
     if "x0" not in base and isinstance(base.get("reference"), dict) and "kind" in base["reference"]:
         base["x0"] = _apply_draw(base, {"offset": 0.0})["x0"]  # on the centreline at t = 0
     spec = _scenario(base, where)
@@ -308,7 +326,7 @@ def _unique_rows(data: dict, key: str, resolve) -> list[tuple[str, dict]]:
 
 def _scenario(row: dict, where: str) -> dict:
     """Validate a scenario row by building it; return its resolved spec (all defaults filled in)."""
-    _check_keys(where, row, SCENARIO_KEYS)
+    check_keys(row, SCENARIO_KEYS, where)
     for key in ("reference", "lane_half_width", "x0", "limits"):
         if key not in row:
             _fail(where, key, None, "is required")
@@ -318,46 +336,42 @@ def _scenario(row: dict, where: str) -> dict:
     limits = row["limits"]
     if not isinstance(limits, dict):
         _fail(where, "limits", limits, "must be a table with v_max and w_max (and optionally v_min, w_min)")
-    _check_keys(where + "limits.", limits, LIMIT_KEYS)
+    check_keys(limits, LIMIT_KEYS, where + "limits.")
     try:
-        scenario = build_scenario({k: v for k, v in row.items() if k != "id"})
+        scenario = Scenario.from_spec({k: v for k, v in row.items() if k != "id"})
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
-    return scenario_spec(scenario)
+    return scenario.to_spec()
 
 
-def build_scenario(spec: dict) -> Scenario:
-    """A Scenario from a (resolved or raw) scenario spec without ``id``."""
-    spec = dict(spec)
-    ref = dict(spec.pop("reference"))
-    lim = dict(spec.pop("limits"))
-    for key in ("v_max", "w_max"):
-        if key not in lim:
-            raise ConfigError(f"limits.{key}", None, "is required")
-    neg = lambda v: -v if isinstance(v, (int, float)) and not isinstance(v, bool) else v  # noqa: E731
-    limits = Limits(lim.get("v_min", neg(lim["v_max"])), lim["v_max"], lim.get("w_min", neg(lim["w_max"])), lim["w_max"])
-    return Scenario(reference=make_reference(ref.pop("kind"), **ref), limits=limits, **spec)
+def _check_pairs(scenarios: list, rows: list[tuple[str, dict]]) -> None:
+    """Refuse a controller row that cannot work on a scenario case (``Controller.check``).
 
-
-def scenario_spec(s: Scenario) -> dict:
-    """The resolved, JSON-friendly spec of a scenario (``build_scenario`` inverts it)."""
-    lim = s.limits
-    return {"reference": s.reference.params(), "lane_half_width": s.lane_half_width, "x0": list(s.x0),
-            "horizon": s.horizon, "dt": s.dt,
-            "limits": {"v_min": lim.v_min, "v_max": lim.v_max, "w_min": lim.w_min, "w_max": lim.w_max},
-            "noise_std": list(s.noise_std), "disturbance": list(s.disturbance),
-            "allow_outside_start": s.allow_outside_start}
+    Checked once per distinct Problem (x0, noise and disturbance are not part of it).
+    """
+    built = [controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"}) for _, spec in rows]
+    for sid, (_, cases) in scenarios:
+        distinct = {json.dumps([case.spec[k] for k in PROBLEM_KEYS], sort_keys=True): case for case in cases}
+        for case in distinct.values():
+            problem = Problem.from_scenario(Scenario.from_spec(case.spec))
+            for i, ((cid, _), ctrl) in enumerate(zip(rows, built)):
+                try:
+                    ctrl.check(problem)
+                except ConfigError as exc:
+                    draw = f", sweep draw {case.index} {dict(case.draw)}" if case.draw else ""
+                    raise ConfigError(f'controllers[{i}] (id "{cid}").{exc.field}', exc.value,
+                                      f'{exc.reason} (scenario "{sid}"{draw})') from None
 
 
 def _controller(where: str, row: dict) -> dict:
     params = {k: v for k, v in row.items() if k not in ("id", "kind")}
     kind = row.get("kind")
     if not isinstance(kind, str):
-        _fail(where, "kind", kind, "must name a registered controller (see `lanebench list`)")
+        _fail(where, "kind", kind, 'must name a registered controller (see `lanebench list`) or a "module:Class"')
     try:
         return controllers.make(kind, **params).resolved()
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
-    except UnknownNameError as exc:
-        raise ConfigError(where + "kind", kind, str(exc)) from None
+    except (UnknownNameError, PluginError) as exc:
+        raise ConfigError(where + "kind", kind, str(exc).splitlines()[0]) from None
 

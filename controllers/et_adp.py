@@ -38,9 +38,10 @@ import numpy as np
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.lqr import IDENTITY3, check_weights
 from lanebench.controllers.registry import register
-from lanebench.plants.errors import ConfigError
-
-_TAU = 2.0 * math.pi
+from lanebench.plants import cost
+from lanebench.plants.cost import actuator_cost, bounded_barrier, schedule
+from lanebench.plants.errors import ConfigError, check_number
+from lanebench.plants.frames import to_frame, wrap
 
 
 def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
@@ -86,33 +87,6 @@ def gradient_matrix() -> np.ndarray:
     return D
 
 
-def actuator_cost(u: float, ubar: float, r: float) -> float:
-    """One term of R_u (eq. 17) in closed form: r ubar^2 [(1 + z) ln(1 + z) + (1 - z) ln(1 - z)], z = u / ubar.
-
-    Equal to 2 r ubar [u atanh(z) + (ubar / 2) ln(1 - z^2)] and finite (2 ln 2 r ubar^2) at |z| = 1,
-    which a saturated tanh reaches in floating point.
-    """
-    z = u / ubar
-    if not -1.0 <= z <= 1.0:
-        return math.inf
-    hi = (1.0 + z) * math.log1p(z) if z > -1.0 else 0.0
-    lo = (1.0 - z) * math.log1p(-z) if z < 1.0 else 0.0
-    return r * ubar * ubar * (hi + lo)
-
-
-def schedule(h: float, r_hw: float) -> tuple[float, float]:
-    """s(h) = (1 + cos(pi h / r_hw)) / 2 of Sec. IV-C and ds/dh [1/m]."""
-    k = math.pi / r_hw
-    return 0.5 + 0.5 * math.cos(k * h), -0.5 * k * math.sin(k * h)
-
-
-def bounded_barrier(h: float, r_hw: float, k_p: float, c: float) -> tuple[float, float, float]:
-    """(s(h), B_bound = k_p s(h) / (h + c) (eq. 28), dB_bound/dh [1/m])."""
-    s, ds = schedule(h, r_hw)
-    den = h + c
-    return s, k_p * s / den, k_p * (ds * den - s) / (den * den)
-
-
 @register("et_adp")
 class EtADP(Controller):
     """Single-critic event-triggered ADP tracker with the lane-keeping reciprocal barrier."""
@@ -152,8 +126,8 @@ class EtADP(Controller):
         Q: tuple[tuple[float, ...], ...] = IDENTITY3
         R: tuple[float, float] = (1.0, 1.0)
         ubar: Optional[tuple[float, float]] = None
-        k_p: float = 3.5
-        c: float = 1.0
+        k_p: float = cost.K_P
+        c: float = cost.C
         cbf: bool = True
         basis: Literal["frame_poly", "world_poly"] = "frame_poly"
         initial_weights: Optional[tuple[float, ...]] = None
@@ -172,11 +146,9 @@ class EtADP(Controller):
 
         def __post_init__(self):
             for name in ("alpha_1", "alpha_2", "probing_std", "probing_until"):
-                if getattr(self, name) < 0:
-                    raise ConfigError(name, getattr(self, name), "must be non-negative")
+                check_number(name, getattr(self, name), "non-negative")
             for name in ("alpha", "gamma", "k_p", "c", "h_min", "probing_bound"):
-                if getattr(self, name) <= 0:
-                    raise ConfigError(name, getattr(self, name), "must be positive")
+                check_number(name, getattr(self, name), "positive")
             try:
                 Q = np.array(self.Q, dtype=float)
             except ValueError:
@@ -191,16 +163,9 @@ class EtADP(Controller):
                 raise ConfigError("event_rule", self.event_rule,
                                   "a configured trigger needs hold_feedforward = hold_weights = true")
 
-    def __init__(self, config=None, *, trigger=None, **params):
-        super().__init__(config, trigger=trigger, **params)
-        if trigger is not None and self.config.event_rule == "eq36":
-            raise ConfigError("trigger", trigger, "is only used with event_rule = 'trigger' (eq36 is the default)")
-
-    def resolved(self) -> dict:
-        out = super().resolved()
-        if self.config.event_rule == "eq36":
-            del out["trigger"]  # eq. 36 decides; the placeholder trigger is never consulted
-        return out
+    def default_trigger(self) -> dict | None:
+        """None under event_rule = eq36 (eq. 36 decides, a trigger is refused); every step otherwise."""
+        return None if self.config.event_rule == "eq36" else super().default_trigger()
 
     # --- run set-up ---------------------------------------------------------------------------
     def reset(self, problem: Problem, *, seed: int) -> None:
@@ -211,8 +176,7 @@ class EtADP(Controller):
         ref = problem.reference
         self._reference = ref
         self._dt = problem.dt
-        n = int(round(problem.horizon / problem.dt))
-        t = np.arange(n + 1) * problem.dt
+        t = np.arange(problem.steps + 1) * problem.dt
         S, U = ref.states(t), ref.feedforwards(t)
         self._table = list(zip(S[:, 0].tolist(), S[:, 1].tolist(), S[:, 2].tolist(), np.cos(S[:, 2]).tolist(),
                                np.sin(S[:, 2]).tolist(), U[:, 0].tolist(), U[:, 1].tolist()))
@@ -260,7 +224,7 @@ class EtADP(Controller):
         """(e_lat [m], unit normal) at the closest path point: the lane_mode = geometric offset."""
         self._s_closest, px, py, tx, ty, _ = self._reference.foot(x[0], x[1], self._s_closest)
         nx, ny = -ty, tx                  # normal at the closest point (envelope theorem)
-        return nx * (x[0] - px) + ny * (x[1] - py), (nx, ny)
+        return to_frame(x[0] - px, x[1] - py, tx, ty)[1], (nx, ny)
 
     def _observe(self, t: float, x):
         """Everything at (t, x) that the trigger, the event and the integrand share; cached per step."""
@@ -268,18 +232,18 @@ class EtADP(Controller):
             return self._obs
         xd, yd, thd, cd, sd, vd, wd = self._ref(t)
         dx, dy = x[0] - xd, x[1] - yd
-        eth = math.remainder(x[2] - thd, _TAU)
+        eth = wrap(x[2] - thd)
         cth, sth = math.cos(x[2]), math.sin(x[2])
         if self._frame:
-            a, b = cd * dx + sd * dy, -sd * dx + cd * dy
-            gva, gvb = cth * cd + sth * sd, sth * cd - cth * sd   # G'(z) maps (d/da, d/db) to v
+            a, b = to_frame(dx, dy, cd, sd)
+            gva, gvb = to_frame(cth, sth, cd, sd)                 # G'(z) maps (d/da, d/db) to v
         else:
             a, b = dx, dy
             gva, gvb = cth, sth
         m = grad_monomials(a, b, eth)
         if self._cbf:
             if self._paper_lane:
-                e_lat, (nx, ny) = -sd * dx + cd * dy, (-sd, cd)  # n(theta_d)'(p - p_d)
+                e_lat, (nx, ny) = to_frame(dx, dy, cd, sd)[1], (-sd, cd)  # n(theta_d)'(p - p_d)
             else:
                 e_lat, (nx, ny) = self._geometric_lateral(x)
             h = self.r_hw - abs(e_lat)

@@ -84,8 +84,8 @@ import numpy as np
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.lqr import IDENTITY2, IDENTITY3, LQR, riccati_schedule
 from lanebench.controllers.registry import register
-from lanebench.controllers.triggers import make_trigger
-from lanebench.plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError, check_number
+from lanebench.plants.frames import nearest_turn, to_frame
 
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # P_N entries in the parameter vector
 
@@ -112,7 +112,7 @@ def tracking_error(x, ref):
     against ref = (x_d, y_d, th_d); casadi expressions (SX or MX)."""
     c, s = ca.cos(ref[2]), ca.sin(ref[2])
     dx, dy = x[0] - ref[0], x[1] - ref[1]
-    return ca.vertcat(c * dx + s * dy, -s * dx + c * dy, 2.0 * ca.sin(0.5 * (x[2] - ref[2])))
+    return ca.vertcat(*to_frame(dx, dy, c, s), 2.0 * ca.sin(0.5 * (x[2] - ref[2])))
 
 
 def terminal_weight(p6):
@@ -341,25 +341,25 @@ class NMPC(Controller):
                 if getattr(self, name) < least:
                     raise ConfigError(name, getattr(self, name), f"must be at least {least}")
             for name in ("delta", "slack_weight", "tol"):
-                if getattr(self, name) <= 0:
-                    raise ConfigError(name, getattr(self, name), "must be positive")
+                check_number(name, getattr(self, name), "positive")
             if self.solver == "fatrop" and self.hessian == "gauss_newton":
                 raise ConfigError("hessian", self.hessian, "fatrop takes the exact Hessian only")
-            if self.lane_margin < 0:
-                raise ConfigError("lane_margin", self.lane_margin, "must be non-negative [m]")
+            check_number("lane_margin", self.lane_margin, "non-negative", "m")
 
-    def __init__(self, config=None, *, trigger=None, **params):
-        super().__init__(config, trigger=trigger, **params)
-        if trigger is None:
-            self.trigger = make_trigger({"kind": "periodic", "rate_hz": 1.0 / self.config.delta})
+    def default_trigger(self) -> dict:
+        """Periodic at the shooting interval: one solve per 1 / delta [Hz]."""
+        return {"kind": "periodic", "rate_hz": 1.0 / self.config.delta}
+
+    def check(self, problem: Problem) -> None:
+        """With a lane constraint, the tightened lane r_hw - lane_margin must be wider than 0."""
+        if self.config.lane != "off" and problem.lane.half_width - self.config.lane_margin <= 0:
+            raise ConfigError("lane_margin", self.config.lane_margin,
+                              f"must be below the lane half-width r_hw = {problem.lane.half_width} m")
 
     def reset(self, problem: Problem, *, seed: int) -> None:
         super().reset(problem, seed=seed)
         cfg = self.config
         bound = problem.lane.half_width - cfg.lane_margin
-        if cfg.lane != "off" and bound <= 0:
-            raise ConfigError("lane_margin", cfg.lane_margin,
-                              f"must be below the lane half-width {problem.lane.half_width} m")
         lim = problem.limits
         self._r_hw, self._bound = problem.lane.half_width, bound
         self._kappa = 1.0 / problem.reference.min_radius()  # 0 for a straight path
@@ -415,8 +415,8 @@ class NMPC(Controller):
         pos, tan = ref.path_frames(times)
         heading = np.arctan2(tan[:, 1], tan[:, 0])
         turn = np.diff(heading)
-        heading[1:] = heading[0] + np.cumsum(turn - 2.0 * math.pi * np.round(turn / (2.0 * math.pi)))
-        heading += 2.0 * math.pi * round((x[2] - heading[0]) / (2.0 * math.pi))
+        heading[1:] = heading[0] + np.cumsum(turn + nearest_turn(turn, 0.0))
+        heading += nearest_turn(heading[0], x[2])
         p[0:3] = x
         zeta = p[3:6 + 3 * N].reshape(N + 1, 3)
         zeta[:, :2], zeta[:, 2] = pos, heading
@@ -573,21 +573,21 @@ class NMPC(Controller):
         self._status[status] += 1
         if plan is not None:
             self._plan = (t, plan)
-            return plan[0]
+            return tuple(plan[0].tolist())
         c["failures"] += 1
         self._warm = None
         if self._plan is not None:
             j = int((t - self._plan[0]) / self.config.delta + 1e-9)
             if j < self.config.N:
                 c["plan_steps"] += 1
-                return self._plan[1][j]
+                return tuple(self._plan[1][j].tolist())
         c["fallbacks"] += 1
         if self.config.fallback == "feedforward":
             u = self.problem.limits.clip(*self.problem.reference.feedforward(t))
             if self.config.lane == "off" or self.certified(x, u):
-                return np.array(u)
+                return u
             c["fallback_uncertified"] += 1
-        return np.array(self._brake)
+        return self._brake
 
     def certified(self, x, u) -> bool:
         """Whether holding u (in the box) for Delta from x passes the geometric rows of stages 0 and 1:

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from lanebench.plants.errors import ConfigError
+from lanebench.plants.errors import ConfigError, check_number
+from lanebench.plants.frames import to_frame
 from lanebench.plants.references import Reference
 
 MODES = ("paper", "geometric")
@@ -29,8 +29,7 @@ class Lane:
 
     def __post_init__(self):
         r = self.half_width
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
-            raise ConfigError("lane_half_width", r, "must be a positive finite number [m]")
+        check_number("lane_half_width", r, "positive", "m")
         rmin = self.reference.min_radius()
         if r >= rmin:
             raise ConfigError("lane_half_width", r,
@@ -41,13 +40,17 @@ class Lane:
         """Signed offset [m] of the point p = (x, y) at time t [s] (t is used in paper mode)."""
         return float(self.offsets(np.asarray(p, dtype=float)[None, :2], np.array([t]), mode)[0])
 
+    def margins(self, P: np.ndarray) -> np.ndarray:
+        """Lateral margins h = r_hw - |d| [m] of points P (n, >=2) on the geometric lane; negative outside."""
+        return self.half_width - np.abs(self.offsets(P, np.zeros(len(P)), "geometric"))
+
     def offsets(self, P: np.ndarray, t: np.ndarray, mode: str = "geometric") -> np.ndarray:
         """Signed offsets [m] of points P (n, >=2) at times t (n,)."""
         P = np.asarray(P, dtype=float)[:, :2]
         if mode == "paper":
             ref = self.reference.states(t)
-            return -np.sin(ref[:, 2]) * (P[:, 0] - ref[:, 0]) + np.cos(ref[:, 2]) * (P[:, 1] - ref[:, 1])
+            return to_frame(P[:, 0] - ref[:, 0], P[:, 1] - ref[:, 1], np.cos(ref[:, 2]), np.sin(ref[:, 2]))[1]
         if mode != "geometric":
             raise ConfigError("lane mode", mode, f"must be one of {MODES}")
         c, tan = self.reference.path_frames(self.reference.closest(P))
-        return -tan[:, 1] * (P[:, 0] - c[:, 0]) + tan[:, 0] * (P[:, 1] - c[:, 1])
+        return to_frame(P[:, 0] - c[:, 0], P[:, 1] - c[:, 1], tan[:, 0], tan[:, 1])[1]

@@ -20,7 +20,8 @@ from typing import ClassVar
 import numpy as np
 from scipy.spatial import cKDTree
 
-from lanebench.plants.errors import ConfigError, UnknownNameError, did_you_mean
+from lanebench.plants.errors import ConfigError, UnknownNameError, check_keys, check_number
+from lanebench.plants.frames import TAU, nearest_turn
 
 _SCALAR = math
 _ARRAY = np
@@ -48,7 +49,7 @@ class Reference(abc.ABC):
     @property
     def period(self) -> float:
         """Period [s] of the curve (closed) or of its heading (open); 2 pi / |omega| by default."""
-        return 2.0 * math.pi / abs(self.omega)
+        return TAU / abs(self.omega)
 
     @abc.abstractmethod
     def _curve(self, t, m):
@@ -56,12 +57,7 @@ class Reference(abc.ABC):
 
     def __post_init__(self):
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError(f"reference.{f.name}", value, "must be a finite number")
-        for name in self.positive:
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"reference.{name}", getattr(self, name), "must be positive")
+            check_number(f"reference.{f.name}", getattr(self, f.name), "positive" if f.name in self.positive else "")
         for name in self.nonzero:
             if getattr(self, name) == 0:
                 raise ConfigError(f"reference.{name}", getattr(self, name), "must be non-zero")
@@ -73,7 +69,7 @@ class Reference(abc.ABC):
         heading = np.unwrap(np.arctan2(dy, dx))
         object.__setattr__(self, "_heading_table", heading.tolist())
         object.__setattr__(self, "_heading_grid", (tau, heading))
-        object.__setattr__(self, "_turns", round((heading[-1] - heading[0]) / (2 * math.pi)))
+        object.__setattr__(self, "_turns", round((heading[-1] - heading[0]) / TAU))
         grid_t = np.linspace(0.0, self.period, _GRID_POINTS + 1)[:-1]
         gx, gy, *_ = self._curve(grid_t, _ARRAY)
         object.__setattr__(self, "_grid_tree", cKDTree(np.column_stack([gx, gy])))
@@ -92,8 +88,8 @@ class Reference(abc.ABC):
         pos = phase / T * _TABLE_POINTS
         i = min(int(pos), _TABLE_POINTS - 1)
         tab = self._heading_table
-        guide = tab[i] + (pos - i) * (tab[i + 1] - tab[i]) + 2.0 * math.pi * self._turns * n
-        return raw + 2.0 * math.pi * round((guide - raw) / (2.0 * math.pi))
+        guide = tab[i] + (pos - i) * (tab[i + 1] - tab[i]) + TAU * self._turns * n
+        return raw + nearest_turn(raw, guide)
 
     # --- scalar evaluation ---------------------------------------------------------------
     def state(self, t: float) -> tuple[float, float, float]:
@@ -126,8 +122,8 @@ class Reference(abc.ABC):
         raw = np.arctan2(dy, dx)
         n, phase = np.divmod(t, self.period)
         guide = np.interp(phase, *self._heading_grid)
-        guide = guide + 2.0 * np.pi * self._turns * n
-        return np.column_stack([x, y, raw + 2.0 * np.pi * np.round((guide - raw) / (2.0 * np.pi))])
+        guide = guide + TAU * self._turns * n
+        return np.column_stack([x, y, raw + nearest_turn(raw, guide)])
 
     def feedforwards(self, t) -> np.ndarray:
         """u_ss at an array of times, shape (len(t), 2)."""
@@ -279,7 +275,7 @@ class Sine(Reference):
         return self.wavelength / self.speed
 
     def _curve(self, t, m):
-        k = 2.0 * math.pi / self.wavelength
+        k = TAU / self.wavelength
         A, V = self.amplitude, self.speed
         s, c = m.sin(k * V * t), m.cos(k * V * t)
         return V * t, A * s, V, A * k * V * c, 0.0 * t, -A * (k * V) ** 2 * s
@@ -298,9 +294,5 @@ def make_reference(kind: str, **params) -> Reference:
     if kind not in REFERENCES:
         raise UnknownNameError("reference kind", kind, list(REFERENCES))
     cls = REFERENCES[kind]
-    known = [f.name for f in fields(cls)]
-    for key in params:
-        if key not in known:
-            raise ConfigError(f"reference.{key}", params[key],
-                              f"unknown parameter of {kind}{did_you_mean(key, known)}; known: {', '.join(known)}")
+    check_keys(params, [f.name for f in fields(cls)], "reference.", kind)
     return cls(**params)

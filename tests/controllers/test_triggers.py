@@ -61,3 +61,29 @@ def test_safety_event_spec_round_trips_and_rejects_a_bad_margin():
     for bad in (0.0, -1.0, math.nan, True):
         with pytest.raises(ConfigError, match="margin"):
             make_trigger({"kind": "safety_event", "margin": bad})
+
+
+def test_default_trigger_hook_sets_refuses_and_resolves():
+    from lanebench.controllers import Controller
+
+    class Own(Controller):
+        name = "own"
+
+        def default_trigger(self):
+            return None  # decides its own updates
+
+        def update(self, t, x):
+            return (0.0, 0.0)
+
+    class Slow(Own):
+        name = "slow"
+
+        def default_trigger(self):
+            return {"kind": "periodic", "rate_hz": 4.0}
+
+    assert "trigger" not in Own().resolved()
+    with pytest.raises(ConfigError, match="decides its own updates") as info:
+        Own(trigger={"kind": "every_step"})
+    assert info.value.field == "trigger"
+    assert Slow().resolved()["trigger"] == {"kind": "periodic", "rate_hz": 4.0}
+    assert Slow(trigger={"kind": "every_step"}).trigger.spec() == {"kind": "every_step"}

@@ -8,12 +8,11 @@ import math
 from dataclasses import dataclass
 
 from lanebench.controllers import Controller
-from lanebench.plants import ConfigError
+from lanebench.plants.errors import check_number
+from lanebench.plants.frames import to_frame, wrap
 
 
-class Kanayama(Controller):
-    name = "kanayama"
-
+class Kanayama(Controller):  # no name attribute: the registry names it after its entry point
     @dataclass(frozen=True)
     class Config:
         """k_x [1/s], k_y [1/m^2], k_th [1/m]: positive gains."""
@@ -24,15 +23,13 @@ class Kanayama(Controller):
 
         def __post_init__(self):
             for field in ("k_x", "k_y", "k_th"):
-                if getattr(self, field) <= 0:
-                    raise ConfigError(field, getattr(self, field), "must be positive")
+                check_number(field, getattr(self, field), "positive")
 
     def update(self, t, x):
         xd, yd, thd = self.problem.reference.state(t)
         v_d, w_d = self.problem.reference.feedforward(t)
         c, s = math.cos(x[2]), math.sin(x[2])
-        ex = c * (xd - x[0]) + s * (yd - x[1])
-        ey = -s * (xd - x[0]) + c * (yd - x[1])
-        eth = math.remainder(thd - x[2], 2 * math.pi)
+        ex, ey = to_frame(xd - x[0], yd - x[1], c, s)
+        eth = wrap(thd - x[2])
         k = self.config
         return (v_d * math.cos(eth) + k.k_x * ex, w_d + v_d * (k.k_y * ey + k.k_th * math.sin(eth)))
