@@ -216,7 +216,8 @@ def _evaluator(suite: Suite, box: SearchBox, controller_id: str, controller: dic
         for z in Z:
             draw = box.draw(z)
             specs.append(RunSpec(suite.name, box.scenario_id, draw_spec(box.base, draw), controller_id, controller,
-                                 seed, case=search.evaluations + len(specs), draw=tuple(draw.items())))
+                                 seed, case=search.evaluations + len(specs), draw=tuple(draw.items()),
+                                 imports=suite.imports))
         if not code:  # the controller's code fingerprint, computed once
             code.update(current_code(specs[:1]))
         todo = {}
@@ -365,7 +366,8 @@ def worst_case_suite(suite: Suite, search: Search, out: Path) -> str:
     verdict = "a lane violation" if search.best_margin < 0 else "no violation"
     lines = [f"# Worst case found by `lanebench falsify {suite.path}` (method {search.method}, seed {search.seed}): "
              f"evaluation {search.best + 1} of {search.evaluations},",
-             f"# min_margin = {search.best_margin!r} m ({verdict}). Reproduce: lanebench run THIS_FILE",
+             f"# min_margin = {search.best_margin!r} m ({verdict}). Reproduce: lanebench run THIS_FILE"
+             + "".join(f" --import {m}" for m in suite.imports) + ",",
              f"# (run id {record['run_id']}; the draw: {json.dumps(record['draw'])})",
              f"name = {_toml(f'{suite.name}-{search.scenario_id}-{search.controller_id}-worst')}",
              f"seeds = [{record['seed']}]", "", "[[scenarios]]", f"id = {_toml(search.scenario_id)}"]
@@ -419,7 +421,7 @@ def write_outputs(suite: Suite, searches: list[Search], out: Path, command: str)
     for search in searches:
         path = out / "worst-cases" / f"{_stem(search)}.toml"
         atomic_write(path, worst_case_suite(suite, search, out).encode())
-        rerun = load_suite(str(path)).runs()[0].run_id
+        rerun = load_suite(str(path), imports=suite.imports).runs()[0].run_id
         if rerun != search.run_ids[search.best]:
             raise LanebenchError(f"{path}: reruns as run {rerun}, not the worst run {search.run_ids[search.best]}")
         figures = plots.save(convergence_figure(search), out / "figures" / f"falsify_{_stem(search)}")
@@ -443,13 +445,15 @@ def write_outputs(suite: Suite, searches: list[Search], out: Path, command: str)
     return written + [out / RESULTS]
 
 
-def command_line(suite_path: str, out: Path, **options) -> str:
+def command_line(suite_path: str, out: Path, imports=(), **options) -> str:
     """The ``lanebench falsify`` command of these options (for falsify.json and the report)."""
     cmd = ["lanebench", "falsify", suite_path, "--out", str(out)]
     for name, value in options.items():
         if value is not None and value is not False and value != []:  # seed 0 is written
             flag = "--" + name.replace("_", "-")
             cmd += [flag] if value is True else [flag, *map(str, value if isinstance(value, list) else [value])]
+    for module in imports:
+        cmd += ["--import", module]
     return " ".join(shlex.quote(c) for c in cmd)
 
 

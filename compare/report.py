@@ -34,6 +34,8 @@ def reproduce_command(out: Path, suite_name: str) -> str:
     cmd = ["lanebench", "run", info["suite"], "--out", str(out)]
     if info.get("seeds"):
         cmd += ["--seeds", str(info["seeds"])]
+    for module in info.get("imports") or ():
+        cmd += ["--import", module]
     if info.get("only"):
         cmd += ["--only", *info["only"]]
     return " ".join(shlex.quote(c) for c in cmd)
@@ -79,6 +81,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     summary = load_summary(out)
     controllers = list(dict.fromkeys(summary["controller"]))
     baseline = baseline or controllers[0]
+    stats.check_baseline(summary, baseline)
     desc = stats.describe(summary, metrics, seed=seed)
     safety = [m for m in metrics if METRIC[m].group == "safety"]
 

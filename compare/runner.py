@@ -8,6 +8,7 @@ only the runs in flight; rerunning skips the finished ones. Results do not depen
 from __future__ import annotations
 
 import contextlib
+import importlib
 import importlib.util
 import multiprocessing
 import os
@@ -54,6 +55,8 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     record["mismatch"] = {"actuator_gain": list(scenario.actuator_gain), "input_delay": scenario.input_delay}
     trace = None
     try:
+        for module in spec.imports:  # user modules (--import, kind = "module:Class"): a fresh worker needs them
+            importlib.import_module(module)
         controller = _build(spec.controller)
         record["fingerprint"] = code if code is not None else fingerprint(controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded

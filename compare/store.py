@@ -148,13 +148,13 @@ def write_summary(out: Path, records: list[dict]) -> Path:
 INVOCATION = "invocation.json"
 
 
-def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
+def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool, imports=()) -> None:
     """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
     out = Path(out)
     text = Path(suite_path).read_bytes()
     atomic_write(out / "suite.toml", text)
     info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
-            "only": list(only) if only else None, "fresh": fresh,
+            "only": list(only) if only else None, "fresh": fresh, "imports": list(imports),
             "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from lanebench.compare.simulate import Trace, simulate
 from lanebench.controllers.base import Controller
+from lanebench.controllers.registry import is_path
 from lanebench.plants import Ellipse, Limits, Scenario
 from lanebench.plants.errors import ConfigError, LanebenchError
 
@@ -42,7 +43,7 @@ def _closed_loop(ctrl: Controller, seed: int) -> Trace:
 def check_controller(cls: type, params: dict | None = None) -> None:
     """Check ``cls`` (configured with ``params``) against the Controller contract.
 
-    Name is snake_case; Config is a frozen dataclass; unknown keys raise ConfigError; the
+    name is snake_case (or a module:Class path); Config is a frozen dataclass; unknown keys raise ConfigError; the
     config round-trips through ``resolved()``; a short closed loop of the engine on the paper's
     ellipse ends with status ok (inputs of shape (2,), finite, nothing raised); the same seed
     gives the same inputs; diagnostics() returns numbers.
@@ -50,8 +51,8 @@ def check_controller(cls: type, params: dict | None = None) -> None:
     params = dict(params or {})
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
         raise ConformanceError(f"{cls!r} is not a Controller subclass")
-    if not re.match(r"^[a-z][a-z0-9_]*$", getattr(cls, "name", "") or ""):
-        raise ConformanceError(f"{cls.__name__}.name = {getattr(cls, 'name', None)!r} is not snake_case")
+    if not (re.match(r"^[a-z][a-z0-9_]*$", cls.name) or is_path(cls.name)):
+        raise ConformanceError(f"{cls.__name__}.name = {cls.name!r} is neither snake_case nor a module:Class path")
     if not (dataclasses.is_dataclass(cls.Config) and cls.Config.__dataclass_params__.frozen):
         raise ConformanceError(f"{cls.name}: Config must be a frozen dataclass")
     try:

@@ -24,6 +24,19 @@ Lane barriers (DESIGN.md, "Lateral offset"):
   e_lat' = v sin(th - th_d) - w_d e_lon. The angular rate w does not appear (relative degree 2
   in w): L_g h = (-sgn(e_lat) sin(th - th_d), 0), so this filter can only act through v.
 
+What is guaranteed (look-ahead barrier). C_l = {x : h_l(x) >= 0} lies inside the geometric lane. If
+x(0) is in C_l, the input box contains u = 0 (then u = 0 satisfies the row with delta = 0, since
+L_f h_l = dh_l/dt = 0) and the row is hard (``slack_weight = 0``), the continuous-time closed loop
+u(t) = QP(x(t)) keeps h_l(x(t)) >= 0 for all t >= 0 (forward invariance of C_l: h_l' >= -eta(h_l)), so the
+robot stays in the lane. Not covered: the sampled loop (the row holds at the update instants only;
+between updates, dt apart, h_l can dip by O(dt^2) per step), a soft row (delta > 0 when the nominal
+pushes hard enough), noise, disturbance and model mismatch, and the kink of |d| at a figure-eight's
+crossing. A start inside the lane can lie outside C_l (the look-ahead point already outside): with
+``start = "shrink"`` (default) the first update shrinks l to the largest of ``_START_GRID`` fractions of
+the configured l with h_l(x(0)) >= 0 (kept for the run); with ``start = "fixed"`` l is kept. Either way
+``diagnostics()`` reports ``start_h`` (h_l(x(0)) with the l in use), ``start_certified`` (1 if it is
+>= 0, 0 otherwise: the guarantee does not apply to this run) and ``lookahead_used`` [m].
+
 eta(h) = lam h ("linear", lam [1/s]) or lam h^3 ("cubic", lam [1/(m^2 s)]). |d| is not
 differentiable at d = 0; there sgn(0) = +1 is used (h is at its maximum, the row is slack).
 
@@ -46,6 +59,7 @@ import scipy.sparse as sp
 
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.registry import make, register
+from lanebench.controllers.triggers import SafetyEvent
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_number
 from lanebench.plants.frames import to_frame
 
@@ -53,6 +67,7 @@ from lanebench.plants.frames import to_frame
 # QP left 1 to 3 of 1200 random feasible instances at max_iter; adapting every 25 iterations, none.
 _RHO_INTERVAL = 25
 _RETRY_SETTINGS = ({}, {"scaling": 0})  # OSQP settings of the fresh attempts after a failed solve
+_START_GRID = 64  # candidate look-aheads l k / 64, k = 64..1, tried at the first update (start = "shrink")
 
 
 class QPDataError(LanebenchError, ValueError):
@@ -239,6 +254,7 @@ class CBFQP(Controller):
         eta: linear (lam h) | cubic (lam h^3); lam: its gain [1/s] or [1/(m^2 s)].
         H: diagonal input weights (v, w). slack_weight: rho, quadratic price of the CBF slack (0: hard
         row); slack_linear: rho_1, its linear price.
+        start: shrink (the first update shrinks l until h_l(x(0)) >= 0 where possible) | fixed.
         fallback: input on a failed solve: nominal_clipped | brake (0 clipped to the box) |
         previous (last solved input; brake before the first). solver: osqp | qpsolvers:<backend>.
         eps_abs, eps_rel, max_iter: OSQP settings. tol: post-solve check tolerance (relative to
@@ -248,6 +264,7 @@ class CBFQP(Controller):
         nominal_params: dict = field(default_factory=dict)
         barrier: Literal["lookahead", "paper"] = "lookahead"
         lookahead: float = 0.05
+        start: Literal["shrink", "fixed"] = "shrink"
         eta: Literal["linear", "cubic"] = "linear"
         lam: float = 5.0
         H: tuple[float, float] = (1.0, 1.0)
@@ -280,12 +297,21 @@ class CBFQP(Controller):
                                       + ", ".join(qpsolvers.available_solvers))
             object.__setattr__(self, "nominal_params", _resolve_nominal(self.nominal, self.nominal_params))
 
-    def reset(self, problem: Problem, *, seed: int) -> None:
-        super().reset(problem, seed=seed)
+    def check(self, problem: Problem) -> None:
+        """The look-ahead point must fit in the lane (l < r_hw); the nominal must accept the problem."""
         cfg = self.config
         r_hw = problem.lane.half_width
         if cfg.barrier == "lookahead" and cfg.lookahead >= r_hw:
             raise ConfigError("lookahead", cfg.lookahead, f"must be below the lane half-width r_hw = {r_hw} m")
+        try:
+            make(cfg.nominal, **cfg.nominal_params).check(problem)
+        except ConfigError as exc:
+            raise ConfigError(f"nominal_params.{exc.field}", exc.value, exc.reason) from None
+
+    def reset(self, problem: Problem, *, seed: int) -> None:
+        super().reset(problem, seed=seed)
+        cfg = self.config
+        r_hw = problem.lane.half_width
         self._nominal = make(cfg.nominal, **cfg.nominal_params)
         self._nominal.reset(problem, seed=seed)
         lim = problem.limits
@@ -307,6 +333,11 @@ class CBFQP(Controller):
                         "fail_nonfinite": 0, "fail_status": 0, "fail_check": 0,
                         "fallback_nominal_clipped": 0, "fallback_brake": 0, "fallback_previous": 0}
         self._iters, self._iter_max, self._slack_max, self._h_min = 0, 0, 0.0, math.inf
+        self._start_h = math.nan
+        self._margin = 0.0  # CBF row tightening [m/s]: the safety_event trigger's margin
+        if isinstance(self.trigger, SafetyEvent):
+            self._margin = self.trigger.margin
+            self.trigger.bind(self.condition)
 
     # --- barriers: (h, L_g h [v], L_g h [w], dh/dt at u = 0) ------------------------------------
     def barrier(self, t: float, x) -> tuple[float, float, float, float]:
@@ -342,9 +373,36 @@ class CBFQP(Controller):
             self._counts["global_projections"] += 1
         return cx, cy, tx, ty
 
+    def condition(self, t: float, x, u) -> float:
+        """psi = L_g h(x) u + eta(h(x)) + dh/dt [m/s]: the CBF condition of input u at state x, time t [s]
+        (>= 0: u certifies h' >= -eta(h)); -inf for a non-finite state."""
+        if not math.isfinite(x[0] + x[1] + x[2]):
+            return -math.inf
+        h, a_v, a_w, dh0 = self._barrier(t, x)
+        return a_v * u[0] + a_w * u[1] + self._lam * (h * h * h if self._cubic else h) + dh0
+
     # --- the filter -----------------------------------------------------------------------------
+    def classify_start(self, t: float, x) -> float:
+        """At the first update (time t [s], state x(0)): h_l(x(0)) [m] with the l in use, after shrinking l if ``start = "shrink"``
+        and h_l(x(0)) < 0 with the configured l (the largest l k / _START_GRID with h_l(x(0)) >= 0; none
+        exists when the robot itself is outside the lane). The paper barrier is classified as is."""
+        h = self._barrier(t, x)[0]
+        if h < 0.0 and self.config.barrier == "lookahead" and self.config.start == "shrink":
+            l_cfg = self.config.lookahead
+            for k in range(_START_GRID - 1, 0, -1):
+                self._l, self._s = l_cfg * k / _START_GRID, None  # global projection for each candidate
+                h = self._barrier(t, x)[0]
+                if h >= 0.0:
+                    break
+            else:
+                self._l, self._s = l_cfg, None
+                h = self._barrier(t, x)[0]
+        return h
+
     def update(self, t, x):
         u = self._nominal.sample(t, x)
+        if self._counts["solves"] == 0 and math.isfinite(x[0] + x[1] + x[2]):
+            self._start_h = self.classify_start(t, x)
         return self.filter_input(t, x, (float(u[0]), float(u[1])))
 
     def filter_input(self, t: float, x, u_nom) -> tuple[float, float]:
@@ -358,7 +416,7 @@ class CBFQP(Controller):
             if not math.isfinite(h):
                 raise _bad("h (barrier)", h)
             eta = self._lam * (h * h * h if self._cubic else h)
-            status, z, iters = self._qp.solve(u_nom, (a_v, a_w), -eta - dh0)
+            status, z, iters = self._qp.solve(u_nom, (a_v, a_w), -eta - dh0 + self._margin)
         except QPDataError as exc:
             return self._fallback(u_nom, "fail_nonfinite", str(exc))
         key = self._status_keys.get(status) or self._status_keys.setdefault(status, _status_key(status))
@@ -406,7 +464,9 @@ class CBFQP(Controller):
         n = self._counts["solves"] - self._counts["fail_nonfinite"]
         out = {k: float(v) for k, v in self._counts.items()}
         out.update(iter_mean=self._iters / n if n else math.nan, iter_max=float(self._iter_max),
-                   slack_max=self._slack_max, h_min=self._h_min)
+                   slack_max=self._slack_max, h_min=self._h_min, start_h=self._start_h,
+                   start_certified=float(self._start_h >= 0.0),
+                   lookahead_used=self._l if self.config.barrier == "lookahead" else math.nan)
         out.update({f"nominal_{k}": float(v) for k, v in self._nominal.diagnostics().items()})
         return out
 

@@ -12,9 +12,7 @@ from lanebench.plants.errors import check_number
 from lanebench.plants.frames import to_frame, wrap
 
 
-class Kanayama(Controller):
-    name = "kanayama"
-
+class Kanayama(Controller):  # no name attribute: the registry names it after its entry point
     @dataclass(frozen=True)
     class Config:
         """k_x [1/s], k_y [1/m^2], k_th [1/m]: positive gains."""
