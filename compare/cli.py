@@ -8,7 +8,9 @@ line naming the file, the field and the value; options are checked before anythi
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+import tempfile
 from dataclasses import fields
 from pathlib import Path
 
@@ -16,6 +18,8 @@ from lanebench import __version__
 from lanebench.plants.errors import LanebenchError
 
 DEFAULT_SUITE = "paper"
+LARGE_HELP = ("run a suite above the work-size limits (100000 runs, 1000000 steps per run, 10^9 steps) "
+              "or whose traces may not fit on the disk")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -27,7 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a suite and print its comparison table")
     run.add_argument("suite", nargs="?", default=DEFAULT_SUITE,
                      help=f"a shipped suite name or a .toml file (default: {DEFAULT_SUITE})")
-    run.add_argument("--out", type=Path, help="results folder (default: ./lanebench-results/<suite name>)")
+    run.add_argument("--out", help="results folder (default: ./lanebench-results/<suite name>)")
     run.add_argument("--jobs", type=int, help="worker processes (default: all cores; 1 runs serially); "
                      "with --dask local the number of Dask workers")
     run.add_argument("--dask", metavar="ADDRESS", help="run on Dask: 'local' starts a LocalCluster, "
@@ -38,6 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
                      help="import MODULE first (e.g. one that @register's a controller); found on sys.path "
                      "or in the suite file's folder; repeatable")
+    run.add_argument("--allow-large", action="store_true", help=LARGE_HELP)
 
     sub.add_parser("list", help="controllers (with source and status), references and shipped suites")
 
@@ -65,12 +70,13 @@ def _parser() -> argparse.ArgumentParser:
                      help="CMA-ES with restarts (default) or uniform random search")
     fal.add_argument("--seed", type=int, default=0, help="falsifier seed (default: 0)")
     fal.add_argument("--until-violation", action="store_true", help="stop each search at its first violation")
-    fal.add_argument("--out", type=Path, help="results folder (default: ./lanebench-results/<suite name>/falsify)")
+    fal.add_argument("--out", help="results folder (default: ./lanebench-results/<suite name>/falsify)")
     fal.add_argument("--jobs", type=int, help="worker processes, as for run")
     fal.add_argument("--dask", metavar="ADDRESS", help="run on Dask, as for run")
     fal.add_argument("--format", choices=("md", "csv", "latex"), default="md", help="format of the printed table")
     fal.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
                      help="import MODULE first, as for run; repeatable")
+    fal.add_argument("--allow-large", action="store_true", help=LARGE_HELP)
     plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
                           "margin and Pareto plots (PNG and PDF)")
     plot.add_argument("dir", type=Path)
@@ -114,6 +120,27 @@ def _interruptible(out: Path, work):
     return result
 
 
+def _results_folder(given: str | None, default: Path, work=None, allow_large: bool = False) -> Path:
+    """The --out folder, created and writable, or LanebenchError: never '' (the current folder by accident),
+    never a file; with the suite's ``work`` (``WorkSize``), room on its disk for the traces' upper bound."""
+    if given == "":
+        raise LanebenchError(f"--out: '' is not a folder name (leave --out out for the default {default})")
+    out = Path(given) if given is not None else default
+    if out.exists() and not out.is_dir():
+        raise LanebenchError(f"--out: {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise LanebenchError(f"--out: cannot write the results folder {out}: {exc.strerror or exc}") from None
+    free = shutil.disk_usage(out).free
+    if work is not None and not allow_large and work.trace_bytes > free:
+        raise LanebenchError(f"--out: the traces may need up to {work.trace_bytes / 1e9:.3g} GB ({work}) but "
+                             f"{out} has {free / 1e9:.3g} GB free; pass --allow-large to run it anyway")
+    return out
+
+
 def cmd_run(args) -> int:
     # Only what runs before the pool starts is imported here (pandas and the tables come after it).
     from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite, select
@@ -126,10 +153,9 @@ def cmd_run(args) -> int:
         raise LanebenchError(f"--seeds: must be at least 1, got {args.seeds}")
     if args.dask is not None and not dask_available():
         raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
-    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports))
+    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports), allow_large=args.allow_large)
     select(suite.runs(), args.only)  # an unknown --only id fails before anything is written
-    out = args.out or Path("lanebench-results") / suite.name
-    out.mkdir(parents=True, exist_ok=True)
+    out = _results_folder(args.out, Path("lanebench-results") / suite.name, suite.work, args.allow_large)
     record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports)
     records = _interruptible(out, lambda bar: run_suite(
         suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
@@ -159,8 +185,8 @@ def cmd_falsify(args) -> int:
         raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
     if args.dask is not None and not dask_available():
         raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
-    suite = load_suite(args.suite, imports=tuple(args.imports))
-    out = args.out or Path("lanebench-results") / suite.name / "falsify"
+    suite = load_suite(args.suite, imports=tuple(args.imports), allow_large=args.allow_large)
+    out = _results_folder(args.out, Path("lanebench-results") / suite.name / "falsify")
     options = dict(controllers=args.controllers, scenarios=args.scenarios, budget=args.budget, method=args.method,
                    seed=args.seed, until_violation=args.until_violation)
     searches = _interruptible(out, lambda bar: fz.falsify(suite, out, jobs=args.jobs, dask=args.dask, progress=bar,

@@ -47,6 +47,11 @@ SWEEP_STREAM = 104729  # SeedSequence word of the sweep-draw stream
 RUN_SEED_STREAM = 1299709  # SeedSequence word of the per-run seeds
 LIMIT_KEYS = ("v_min", "v_max", "w_min", "w_max")
 PROBLEM_KEYS = ("reference", "lane_half_width", "horizon", "dt", "limits")  # what a Problem is built from
+# Work-size limits checked at load (``WorkSize``); ``allow_large`` (--allow-large) lifts them.
+MAX_RUNS = 100_000
+MAX_STEPS = 1_000_000  # per run: 1000 s at dt = 1 ms, about 90 MB of arrays in memory
+MAX_TOTAL_STEPS = 1_000_000_000
+TRACE_BYTES_PER_STEP = 89  # t, x, x_ref, u, u_cmd as float64 and updated as bool, before compression
 
 
 class SuiteError(LanebenchError, ValueError):
@@ -89,6 +94,24 @@ class Case:
 
 
 @dataclass(frozen=True)
+class WorkSize:
+    """The size of a suite's work, computed from the file before anything is expanded."""
+
+    runs: int
+    max_steps: int  # of the longest run
+    total_steps: int
+
+    @property
+    def trace_bytes(self) -> int:
+        """Upper bound of the traces' size on disk (they are stored compressed)."""
+        return self.total_steps * TRACE_BYTES_PER_STEP
+
+    def __str__(self) -> str:
+        return (f"{self.runs} runs, up to {self.max_steps} steps per run, {self.total_steps} steps in all, "
+                f"up to {self.trace_bytes / 1e9:.3g} GB of traces")
+
+
+@dataclass(frozen=True)
 class Suite:
     name: str
     path: str
@@ -99,6 +122,7 @@ class Suite:
     seed: int = 0
     imports: tuple[str, ...] = ()  # user modules the controllers need (--import, kind = "module:Class")
     sweeps: tuple = ()  # per scenario: its sweep table as written (None without one)
+    work: WorkSize | None = None  # the number of runs and steps (``WorkSize``)
 
     def runs(self) -> list[RunSpec]:
         """Every run, scenario-major, then controller, then case: a deterministic order.
@@ -131,8 +155,12 @@ def resolve_path(name_or_path: str) -> Path:
     return shipped[name_or_path]
 
 
-def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, ...] = ()) -> Suite:
+def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, ...] = (),
+               allow_large: bool = False) -> Suite:
     """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1.
+
+    A suite above the work-size limits (MAX_RUNS runs, MAX_STEPS steps per run, MAX_TOTAL_STEPS steps)
+    is refused before it is expanded unless ``allow_large``.
 
     imports: modules to import first (e.g. ones that ``@register`` controllers). These and the
     modules of ``kind = "module:Class"`` rows are looked up on sys.path, to which the suite file's
@@ -147,12 +175,16 @@ def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, 
         except Exception as exc:
             raise SuiteError(f"import {module!r} (before loading {path}): {type(exc).__name__}: "
                              f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+    raw = path.read_bytes()
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SuiteError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
+                         "save the suite file as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise SuiteError(f"{path}: not valid TOML: {exc}") from None
     try:
-        suite = _resolve(data, path, seeds)
+        suite = _resolve(data, path, seeds, allow_large)
     except (ConfigError, UnknownNameError) as exc:
         raise SuiteError(f"{path}: {exc}") from None
     paths = [row["kind"].partition(":")[0] for row in data["controllers"] if is_path(row["kind"])]
@@ -172,19 +204,78 @@ def _check_finite(where: str, value) -> None:
         _check_finite(f"{where}.{key}" if where else str(key), item)
 
 
-def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
+def _count(value) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) and value > 0 else None
+
+
+def _positive(value, default: float) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
+    return float(value) if ok else default
+
+
+def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_large: bool) -> WorkSize:
+    """The suite's runs and steps from the raw file (ill-typed values are left to the full validation,
+    counted as 1), or ConfigError naming the field that makes the work exceed a limit."""
+    seeds_field = "--seeds" if seeds_override is not None else "seeds"
+    seeds = seeds_override if seeds_override is not None else data.get("seeds", 1)
+    n_seeds = len(seeds) if isinstance(seeds, list) else _count(seeds) or 1
+    n_ctrl = len(data["controllers"]) if isinstance(data.get("controllers"), list) else 1
+    rows = [r for r in data.get("scenarios", []) if isinstance(r, dict)] if isinstance(data.get("scenarios"), list) else []
+    runs = max_steps = total = 0
+    biggest = (0, "", None, 0)  # (cases, field, value, steps) of the row with the most cases
+    longest = (0, "", None)  # (steps, field, value) of the longest run
+    for i, raw in enumerate(rows):
+        row = {**defaults, **raw}
+        where = f'scenarios[{i}] (id "{raw.get("id")}").'
+        sweep = row.get("sweep") if isinstance(row.get("sweep"), dict) else None
+        draws, field, value = 1, "", None
+        if sweep is not None and sweep.get("mode", "grid") == "random":
+            draws, field, value = _count(sweep.get("draws")) or 1, where + "sweep.draws", sweep.get("draws")
+        elif sweep is not None:
+            for axis in SWEEP_AXES:
+                if isinstance(sweep.get(axis), list):
+                    draws *= max(1, len(sweep[axis]))
+            field, value = where + "sweep", "grid"
+        horizon, dt = _positive(row.get("horizon"), 20.0), _positive(row.get("dt"), 1e-3)
+        steps = int(min(round(horizon / dt), 10**18))
+        cases = draws * n_seeds
+        runs += cases * n_ctrl
+        total += cases * n_ctrl * steps
+        if steps > longest[0]:
+            longest = (steps, where + "horizon", row.get("horizon", horizon))
+        if draws > biggest[0]:
+            biggest = (draws, field, value, steps)
+        max_steps = max(max_steps, steps)
+    work = WorkSize(runs, max_steps, total)
+    if allow_large:
+        return work
+    override = "; pass --allow-large to run it anyway"
+    if max_steps > MAX_STEPS:
+        _fail("", longest[1], longest[2], f"is {max_steps} steps of dt per run, above the limit of {MAX_STEPS} "
+              f"(work: {work}){override}")
+    if runs > MAX_RUNS or total > MAX_TOTAL_STEPS:
+        limit = f"above the limit of {MAX_RUNS} runs" if runs > MAX_RUNS else f"above the limit of {MAX_TOTAL_STEPS} steps"
+        field, value = (seeds_field, seeds if not isinstance(seeds, list) else len(seeds))
+        if biggest[0] > n_seeds:
+            field, value = biggest[1], biggest[2]
+        _fail("", field, value, f"makes the work {work}: {limit}{override}")
+    return work
+
+
+def _resolve(data: dict, path: Path, seeds_override: int | None, allow_large: bool = False) -> Suite:
     _check_finite("", data)
     check_keys(data, SUITE_KEYS)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:
         _fail("", "name", name, "must be a non-empty string")
+    defaults = data.get("scenario_defaults", {})
+    if not isinstance(defaults, dict):
+        _fail("", "scenario_defaults", defaults, "must be a table")
+    work = _work_size(data, defaults, seeds_override, allow_large)
     seeds = _seeds(data.get("seeds", 1) if seeds_override is None else seeds_override)
     suite_seed = data.get("seed", 0)
     if isinstance(suite_seed, bool) or not isinstance(suite_seed, int) or suite_seed < 0:
         _fail("", "seed", suite_seed, "must be a non-negative integer")
-    defaults = data.get("scenario_defaults", {})
-    if not isinstance(defaults, dict):
-        _fail("", "scenario_defaults", defaults, "must be a table")
     check_keys(defaults, [k for k in SCENARIO_KEYS if k != "id"], "scenario_defaults.")
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
@@ -192,7 +283,7 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     _check_pairs(resolved, rows)
     sweeps = tuple({**defaults, **row}.get("sweep") for row in data["scenarios"])
     return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
-                 tuple(cases for _, (_, cases) in resolved), suite_seed, sweeps=sweeps)
+                 tuple(cases for _, (_, cases) in resolved), suite_seed, sweeps=sweeps, work=work)
 
 
 def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ...]) -> tuple[dict, tuple]:

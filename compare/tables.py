@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from lanebench.compare.metrics import METRIC, SUMMARY_METRICS
-from lanebench.compare.store import read_runs, summary_path
+from lanebench.compare.store import ID_COLUMNS, read_runs, summary_path
 from lanebench.plants.errors import LanebenchError, UnknownNameError
 
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
@@ -25,7 +25,16 @@ def load_summary(out: Path) -> pd.DataFrame:
     path = summary_path(out)
     if not path.is_file():
         raise LanebenchError(f"{path}: no summary.csv (is {out} a lanebench results folder?)")
-    return pd.read_csv(path)
+    try:
+        summary = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise LanebenchError(f"{path}: not a lanebench summary ({reason}); rerun `lanebench run` to rebuild it") from None
+    missing = [c for c in ID_COLUMNS if c not in summary.columns]
+    if missing:
+        raise LanebenchError(f"{path}: not a lanebench summary (no column {missing[0]!r}); "
+                             "rerun `lanebench run` to rebuild it")
+    return summary
 
 
 def load_results(out: Path) -> pd.DataFrame:
