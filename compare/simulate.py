@@ -17,6 +17,7 @@ would cost more than the plant itself.
 from __future__ import annotations
 
 import math
+import numbers
 import traceback
 from dataclasses import dataclass, field
 from time import perf_counter
@@ -100,9 +101,11 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 t0 = perf_counter()
                 u = sample(t, meas)
                 upd_dt.append(perf_counter() - t0)
-                if not (len(u) == 2 if type(u) is tuple else np.shape(u) == (2,)):
-                    raise ValueError(f"update() returned {u!r} of shape {np.shape(u)} at t = {t:.6g} s; "
-                                     "expected (v, w)")
+                if not _two_reals(u):
+                    status, message = "error", (f"controller {getattr(controller, 'name', '') or type(controller).__name__}"
+                                                f": update() returned {u!r} at t = {t:.6g} s (step {k}); "
+                                                "expected two real numbers (v, w)")
+                    break
                 v, w = float(u[0]), float(u[1])
                 if not (math.isfinite(v) and math.isfinite(w)):
                     status, message = "diverged", f"non-finite input u = ({v}, {w}) at t = {t:.6g} s (step {k})"
@@ -128,6 +131,15 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
         status, message = "error", traceback.format_exc()
     return _trace(scenario, states, k, upd_k, upd_u, upd_dt, due_time, due_calls, status, message,
                   controller)
+
+
+def _two_reals(u) -> bool:
+    """Whether u is a length-2 tuple, list or array of real numbers (bools, strings and complex are not)."""
+    if type(u) is np.ndarray:
+        return u.shape == (2,) and u.dtype.kind in "fiu"
+    if not isinstance(u, (tuple, list)) or len(u) != 2:
+        return False
+    return all(type(e) is float or isinstance(e, numbers.Real) and not isinstance(e, (bool, np.bool_)) for e in u)
 
 
 def _trace(scenario, states, k, upd_k, upd_u, upd_dt, due_time, due_calls, status, message, controller):

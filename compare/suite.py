@@ -268,6 +268,9 @@ def _resolve(data: dict, path: Path, seeds_override: int | None, allow_large: bo
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:
         _fail("", "name", name, "must be a non-empty string")
+    if any(c in name for c in "/\\") or name.startswith(".") or not name.isprintable():
+        _fail("", "name", name, "must be one folder name (the default results folder): no '/', '\\', "
+              "leading '.' or control characters")
     defaults = data.get("scenario_defaults", {})
     if not isinstance(defaults, dict):
         _fail("", "scenario_defaults", defaults, "must be a table")
@@ -493,6 +496,7 @@ def _check_pairs(scenarios: list, rows: list[tuple[str, dict]]) -> None:
             for i, ((cid, _), ctrl) in enumerate(zip(rows, built)):
                 try:
                     ctrl.check(problem)
+                    ctrl.trigger.check(problem)
                 except ConfigError as exc:
                     draw = f", sweep draw {case.index} {dict(case.draw)}" if case.draw else ""
                     raise ConfigError(f'controllers[{i}] (id "{cid}").{exc.field}', exc.value,

@@ -114,6 +114,7 @@ class Controller(abc.ABC):
     def reset(self, problem: Problem, *, seed: int) -> None:
         """Prepare a run: check the problem, store it, build solvers, seed the RNG. Call super().reset()."""
         self.check(problem)
+        self.trigger.check(problem)
         self.problem = problem
         self.rng = np.random.default_rng(seed)
         self.trigger.reset(problem)

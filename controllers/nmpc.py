@@ -351,7 +351,12 @@ class NMPC(Controller):
         return {"kind": "periodic", "rate_hz": 1.0 / self.config.delta}
 
     def check(self, problem: Problem) -> None:
-        """With a lane constraint, the tightened lane r_hw - lane_margin must be wider than 0."""
+        """delta must be a whole number of plant steps dt (else the periodic solve, rounded to whole steps,
+        would not fall on the shooting grid); with a lane constraint, r_hw - lane_margin must be above 0."""
+        steps = self.config.delta / problem.dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps) or round(steps) < 1:
+            raise ConfigError("delta", self.config.delta, f"must be a whole multiple of dt = {problem.dt} s "
+                              f"(e.g. {max(1, round(steps)) * problem.dt:g})")
         if self.config.lane != "off" and problem.lane.half_width - self.config.lane_margin <= 0:
             raise ConfigError("lane_margin", self.config.lane_margin,
                               f"must be below the lane half-width r_hw = {problem.lane.half_width} m")

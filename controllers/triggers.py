@@ -17,6 +17,9 @@ from lanebench.plants.frames import wrap
 class Trigger:
     kind = ""
 
+    def check(self, problem) -> None:
+        """Raise ConfigError if this trigger cannot work on ``problem`` (checked at suite load and reset)."""
+
     def reset(self, problem) -> None:
         """Start of a run on ``problem`` (a controllers.Problem)."""
 
@@ -46,6 +49,12 @@ class Periodic(Trigger):
 
     def __init__(self, rate_hz: float):
         self.rate_hz = check_number("trigger.rate_hz", rate_hz, "positive", "Hz")
+
+    def check(self, problem):
+        """A rate above 1/dt cannot be met (the loop samples once per step): refused, never run every step."""
+        if self.rate_hz * problem.dt > 1.0 + 1e-9:
+            raise ConfigError("trigger.rate_hz", self.rate_hz, f"is above 1/dt = {1.0 / problem.dt:g} Hz "
+                              f"(dt = {problem.dt} s); use trigger = {{ kind = \"every_step\" }} to update every step")
 
     def reset(self, problem):
         self._every = max(1, round(1.0 / (self.rate_hz * problem.dt)))

@@ -34,6 +34,10 @@ def _disturbance(value) -> tuple:
     return _finite_vector("disturbance", value, 2)
 
 
+MAX_POSITION = 1e6  # [m] bound of |x0[0]|, |x0[1]|
+MAX_HEADING = 1e3  # [rad] bound of |x0[2]|; beyond it a float heading loses the digits wrap() needs
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One closed-loop setting, validated on construction.
@@ -72,6 +76,9 @@ class Scenario:
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         set_("x0", _finite_vector("x0", self.x0, 3))
+        if max(abs(self.x0[0]), abs(self.x0[1])) > MAX_POSITION or abs(self.x0[2]) > MAX_HEADING:
+            raise ConfigError("x0", list(self.x0), f"is not physical: |x|, |y| must be at most {MAX_POSITION:g} m "
+                              f"and |theta| at most {MAX_HEADING:g} rad")
         set_("noise_std", _finite_vector("noise_std", self.noise_std, 3))
         set_("disturbance", _disturbance(self.disturbance))
         set_("actuator_gain", _finite_vector("actuator_gain", self.actuator_gain, 2))

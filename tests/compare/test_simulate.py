@@ -153,10 +153,24 @@ def test_engine_hook_calls_match_a_hand_built_loop_and_the_conformance_kit():
     assert kit.calls == direct.calls and len(kit.calls) > 500
 
 
-def test_an_input_of_the_wrong_shape_is_an_error_status():
-    class Three(Constant):
+@pytest.mark.parametrize("u", [np.array([1.0, 0.5, 0.0]), (1.0, 0.5, 0.0), [1.0], "ab", ("1", "2"), (1j, 0.0),
+                               (True, 0.0), np.array(["1", "2"]), np.array([1 + 0j, 0]), None, 1.0,
+                               np.array([[1.0, 0.5]])])
+def test_anything_but_two_real_numbers_is_an_error_status_naming_the_controller(u):
+    class Bad(Constant):
         def update(self, t, x):
-            return np.array([1.0, 0.5, 0.0])
+            return u
 
-    tr = simulate(Three(), scenario(horizon=0.01), seed=0)
-    assert tr.status == "error" and "shape (3,)" in tr.message and tr.steps == 0
+    tr = simulate(Bad(), scenario(horizon=0.01), seed=0)
+    assert tr.status == "error" and tr.steps == 0 and tr.message.startswith(f"controller {Bad.name}: update() returned ")
+    assert repr(u) in tr.message and "expected two real numbers (v, w)" in tr.message
+
+
+@pytest.mark.parametrize("u", [(1, 0), [1.0, 0.5], np.array([1, 0]), (np.float32(1.0), np.int64(0))])
+def test_two_real_numbers_of_any_numeric_type_are_accepted(u):
+    class Fine(Constant):
+        def update(self, t, x):
+            return u
+
+    tr = simulate(Fine(), scenario(horizon=0.01), seed=0)
+    assert tr.status == "ok" and tr.steps == 10 and np.allclose(tr.u_cmd, np.array(u, dtype=float))

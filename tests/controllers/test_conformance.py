@@ -38,5 +38,5 @@ def test_example_plugin_is_installed_and_found_through_its_entry_point():
 
 
 def test_kit_rejects_an_input_of_the_wrong_shape_through_the_engine():
-    with pytest.raises(ConformanceError, match="status 'error'.*expected \\(v, w\\)"):
+    with pytest.raises(ConformanceError, match="status 'error'.*expected two real numbers \\(v, w\\)"):
         check_controller(_controller("three", lambda self, t, x: (1.0, 0.0, 0.0)))
