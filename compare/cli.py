@@ -11,6 +11,7 @@ import argparse
 import shutil
 import sys
 import tempfile
+import warnings
 from dataclasses import fields
 from pathlib import Path
 
@@ -43,6 +44,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="import MODULE first (e.g. one that @register's a controller); found on sys.path "
                      "or in the suite file's folder; repeatable")
     run.add_argument("--allow-large", action="store_true", help=LARGE_HELP)
+    run.add_argument("--mix", action="store_true", help="allow the results folder to hold another suite's runs")
 
     sub.add_parser("list", help="controllers (with source and status), references and shipped suites")
 
@@ -143,8 +145,8 @@ def _results_folder(given: str | None, default: Path, work=None, allow_large: bo
 
 def cmd_run(args) -> int:
     # Only what runs before the pool starts is imported here (pandas and the tables come after it).
-    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite, select
-    from lanebench.compare.store import record_invocation, summary_row
+    from lanebench.compare.runner import DASK_INSTALL_HINT, check_mixing, dask_available, run_suite, select
+    from lanebench.compare.store import folder_lock, record_invocation, summary_row
     from lanebench.compare.suite import load_suite
 
     if args.jobs is not None and args.jobs < 1:
@@ -156,10 +158,13 @@ def cmd_run(args) -> int:
     suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports), allow_large=args.allow_large)
     select(suite.runs(), args.only)  # an unknown --only id fails before anything is written
     out = _results_folder(args.out, Path("lanebench-results") / suite.name, suite.work, args.allow_large)
-    record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports)
-    records = _interruptible(out, lambda bar: run_suite(
-        suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
-        notify=lambda line: print(f"lanebench: {line}", file=sys.stderr)))
+    with folder_lock(out, f"lanebench run {args.suite}"):  # before invocation.json is written
+        if not args.mix:
+            check_mixing(out, suite.name)
+        record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports)
+        records = _interruptible(out, lambda bar: run_suite(
+            suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
+            notify=lambda line: print(f"lanebench: {line}", file=sys.stderr), mix=args.mix))
     if records is None:
         return 130
     import pandas as pd
@@ -179,6 +184,7 @@ def cmd_run(args) -> int:
 def cmd_falsify(args) -> int:
     from lanebench.compare import falsify as fz
     from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available
+    from lanebench.compare.store import folder_lock
     from lanebench.compare.suite import load_suite
 
     if args.jobs is not None and args.jobs < 1:
@@ -189,11 +195,12 @@ def cmd_falsify(args) -> int:
     out = _results_folder(args.out, Path("lanebench-results") / suite.name / "falsify")
     options = dict(controllers=args.controllers, scenarios=args.scenarios, budget=args.budget, method=args.method,
                    seed=args.seed, until_violation=args.until_violation)
-    searches = _interruptible(out, lambda bar: fz.falsify(suite, out, jobs=args.jobs, dask=args.dask, progress=bar,
-                                                          **options))
-    if searches is None:
-        return 130
-    fz.write_outputs(suite, searches, out, fz.command_line(args.suite, out, args.imports, **options))
+    with folder_lock(out, f"lanebench falsify {args.suite}"):
+        searches = _interruptible(out, lambda bar: fz.falsify(suite, out, jobs=args.jobs, dask=args.dask,
+                                                              progress=bar, **options))
+        if searches is None:
+            return 130
+        fz.write_outputs(suite, searches, out, fz.command_line(args.suite, out, args.imports, **options))
     print(fz.render_table(fz.summary_table(searches), args.format), end="")
     print(f"results: {out} (worst cases as suites in {out / 'worst-cases'})", file=sys.stderr)
     return 0
@@ -256,8 +263,13 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"lanebench: warning: {message}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    warnings.showwarning = _one_line_warning  # library warnings (e.g. a damaged run skipped) as one line each
     try:
         return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot, "report": cmd_report,
                 "falsify": cmd_falsify}[args.command](args)

@@ -36,7 +36,7 @@ import pandas as pd
 
 from lanebench.compare import plots
 from lanebench.compare.runner import Batch, current_code, executor, stale_because
-from lanebench.compare.store import atomic_write, json_bytes, read_record, read_runs, write_summary
+from lanebench.compare.store import atomic_write, folder_lock, json_bytes, read_record, read_runs, write_summary
 from lanebench.compare.suite import PROFILE_AXES, RunSpec, Suite, SuiteError, draw_spec, load_suite
 from lanebench.compare.tables import render
 from lanebench.plants import make_reference
@@ -294,7 +294,12 @@ def falsify(suite: Suite, out: Path, *, controllers=None, scenarios=None, budget
     cids = _pick("--controllers", controllers, [cid for cid, _ in suite.controllers])
     boxes = {sid: search_box(suite, sid) for sid in sids}
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, f"falsify {suite.name}"):
+        return _falsify_locked(suite, out, sids, cids, boxes, budget, method, seed, jobs, dask, until_violation,
+                               progress)
+
+
+def _falsify_locked(suite, out, sids, cids, boxes, budget, method, seed, jobs, dask, until_violation, progress):
     total, count = budget * len(sids) * len(cids), 0
 
     def finished() -> None:

@@ -27,7 +27,8 @@ import pandas as pd  # noqa: E402
 
 from lanebench.compare.metrics import METRIC  # noqa: E402
 from lanebench.compare.tables import numeric  # noqa: E402
-from lanebench.compare.store import load_trace, run_ids, run_path, trace_path, traces_dir  # noqa: E402
+from lanebench.compare.store import (DamagedRunError, load_trace, read_record, run_ids, run_path,  # noqa: E402
+                                     trace_path, traces_dir)
 from lanebench.plants import Scenario  # noqa: E402
 from lanebench.plants.errors import LanebenchError  # noqa: E402
 
@@ -44,10 +45,12 @@ def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
         known = run_ids(out)
         hint = f"; known: {', '.join(known[:8])}{' ...' if len(known) > 8 else ''}" if known else ""
         raise LanebenchError(f"--run: no run {run_id!r} in {out}{hint}")
-    record = json.loads(path.read_text())
+    record = read_record(out, run_id)
+    if record is None:
+        raise DamagedRunError(f"run {run_id}: damaged run record {path} (not a UTF-8 JSON object)")
     if not trace_path(out, run_id).is_file():
         raise LanebenchError(f"run {run_id} has no trace in {traces_dir(out)} (status {record.get('status')})")
-    return record, load_trace(out, run_id)
+    return record, load_trace(out, run_id, record)
 
 
 def save(fig, stem: Path, formats=FORMATS) -> list[Path]:
@@ -156,9 +159,14 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
     scenarios: dict[str, object] = {}
     for row in summary[summary["status"] != "error"].itertuples(index=False):
         key = (row.scenario, row.controller)
-        if not trace_path(out, row.run_id).is_file():
+        record = read_record(out, row.run_id)
+        if not trace_path(out, row.run_id).is_file() or record is None:
             continue
-        record = json.loads(run_path(out, row.run_id).read_text())
+        try:
+            tr = load_trace(out, row.run_id, record)
+        except DamagedRunError as exc:  # named and left out of the curves
+            warnings.warn(str(exc), stacklevel=2)
+            continue
         spec = json.dumps(record["scenario"], sort_keys=True)
         if spec not in scenarios:
             scenarios[spec] = Scenario.from_spec(record["scenario"])
@@ -166,7 +174,6 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
         if key not in curves:
             curves[key] = (np.linspace(0.0, scenario.horizon, MARGIN_POINTS), [])
         grid, rows = curves[key]
-        tr = load_trace(out, row.run_id)
         k = np.minimum(np.round(grid / scenario.dt).astype(int), len(tr["t"]) - 1)
         margin = scenario.lane.margins(tr["x"][k])
         margin[grid > tr["t"][-1] + 0.5 * scenario.dt] = np.nan

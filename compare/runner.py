@@ -26,8 +26,8 @@ from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import (finished_records, forget, read_runs, remove_stale_temporaries, write_run,
-                                     write_summary)
+from lanebench.compare.store import (finished_records, folder_lock, forget, read_runs, remove_stale_temporaries,
+                                     write_run, write_summary)
 from lanebench.compare.suite import RunSpec, Suite, SuiteError
 from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
@@ -149,7 +149,7 @@ def _warn(message: str) -> None:
 
 def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterable[str] | None = None,
               fresh: bool = False, progress: Callable[[int, int], None] | None = None,
-              dask: str | None = None, notify: Callable[[str], None] | None = None) -> list[dict]:
+              dask: str | None = None, notify: Callable[[str], None] | None = None, mix: bool = False) -> list[dict]:
     """Run every (selected) run of ``suite`` into ``out``; return the records in suite order.
 
     jobs: worker processes (default: all cores, at most one per run; 1 runs serially in this process);
@@ -160,12 +160,29 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     progress: called as progress(done, total) at the start and after each run.
     notify: called with one line saying how many finished runs are rerun because their code fingerprint
         (``provenance``) differs from the current code, and why (default: ``warnings.warn``).
+    mix: allow ``out`` to hold runs of a suite with another name (refused by default: SuiteError).
     Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
-    finished ones (errored runs are rerun). KeyboardInterrupt cancels the queued runs and propagates;
-    in a process pool the runs in flight finish and are stored first, on Dask they are cancelled.
+    finished ones (errored and damaged runs are rerun). KeyboardInterrupt cancels the queued runs and
+    propagates; in a process pool the runs in flight finish and are stored first, on Dask they are cancelled.
+    The folder is locked for the call (``store.folder_lock``): a second writer is refused.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, f"run {suite.name}"):
+        return _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix)
+
+
+def check_mixing(out: Path, name: str) -> None:
+    """SuiteError when ``out`` holds runs of a suite not named ``name``."""
+    others = Counter(r.get("suite") for r in read_runs(out) if r.get("suite") != name)
+    if others:
+        other, n = others.most_common(1)[0]
+        raise SuiteError(f"{out}: holds {n} run{'s' * (n != 1)} of suite {other!r}, not {name!r}; give another "
+                         "--out, or --mix to add this suite's runs to them")
+
+
+def _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix) -> list[dict]:
+    if not mix:
+        check_mixing(out, suite.name)
     remove_stale_temporaries(out)
     runs = select(suite.runs(), only)
     if fresh:

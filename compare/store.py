@@ -6,13 +6,16 @@ Layout (the result contract, documented in the README):
   DIR/summary.csv           one row per run, rebuilt from runs/*.json
   DIR/invocation.json       the suite file, its SHA-256 and the options of the last ``lanebench run``
   DIR/suite.toml            a copy of that suite file
+  DIR/.lanebench.lock       held (flock) by the one process writing the folder
 Every file is written to a temporary name in its folder and renamed, so a killed run
 leaves either the old file, the new one, or a stray ``*.tmp`` that readers ignore.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import hashlib
 import io
 import json
@@ -26,6 +29,7 @@ from typing import Iterable
 import numpy as np
 
 from lanebench.compare.metrics import SUMMARY_METRICS
+from lanebench.plants.errors import LanebenchError
 
 ID_COLUMNS = ("run_id", "suite", "scenario", "controller", "seed", "status")
 SUMMARY_COLUMNS = ID_COLUMNS + SUMMARY_METRICS  # then one column per metric of compare.metrics.METRICS
@@ -80,34 +84,107 @@ def _json_safe(value):
     return value
 
 
+class DamagedRunError(LanebenchError):
+    """A stored trace that is missing, truncated or does not match its record's checksum."""
+
+
+class FolderBusyError(LanebenchError):
+    """Another process holds the results folder's lock."""
+
+
+LOCK = ".lanebench.lock"
+_held: dict[str, int] = {}  # folders this process has locked, with the nesting depth
+
+
+@contextlib.contextmanager
+def folder_lock(out: Path, what: str = "lanebench"):
+    """Hold DIR/.lanebench.lock exclusively (``fcntl.flock``) for the block; nested use in one process is free.
+
+    The kernel releases the lock when the holder exits, killed or not (forked pool workers share it while
+    they live). A second writer gets FolderBusyError naming the holder's pid and command.
+    """
+    out = Path(out)
+    key = str(out.resolve())
+    if key in _held:
+        _held[key] += 1
+        try:
+            yield
+        finally:
+            _held[key] -= 1
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+        os.close(fd)
+        raise FolderBusyError(f"{out}: results folder in use by {holder}; only one lanebench may write a folder "
+                              "at a time (wait for it, or give another --out)") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"pid {os.getpid()} ({what})".encode(), 0)
+    _held[key] = 1
+    try:
+        yield
+    finally:
+        del _held[key]
+        os.ftruncate(fd, 0)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
 def write_run(out: Path, record: dict, trace=None) -> None:
-    """Store one run: its trace first, then the record that marks it finished."""
+    """Store one run: its trace first, then the record that marks it finished (with the trace's
+    size ``trace_bytes`` and SHA-256 ``trace_sha256``)."""
     run_id = record["run_id"]
     if trace is not None:
         buf = io.BytesIO()
         np.savez_compressed(buf, t=trace.t, x=trace.x, x_ref=trace.x_ref, u=trace.u, u_cmd=trace.u_cmd,
                             updated=trace.updated)
-        atomic_write(trace_path(out, run_id), buf.getvalue())
+        data = buf.getvalue()
+        atomic_write(trace_path(out, run_id), data)
+        record = {**record, "trace_bytes": len(data), "trace_sha256": hashlib.sha256(data).hexdigest()}
     atomic_write(run_path(out, run_id), json_bytes(record))
 
 
+def _parse_record(path: Path) -> dict:
+    """A run record, or ValueError/OSError when it is not a UTF-8 JSON object with a run_id."""
+    record = json.loads(path.read_bytes().decode("utf-8"))
+    if not isinstance(record, dict) or not isinstance(record.get("run_id"), str):
+        raise ValueError("not a JSON object with a run_id")
+    return record
+
+
 def read_runs(out: Path) -> list[dict]:
-    """Every readable run record in DIR/runs; unreadable ones are skipped with a warning."""
+    """Every readable run record in DIR/runs; unreadable ones (not UTF-8, not JSON, not an object) are
+    skipped with a warning naming them: a sweep reruns them."""
     records = []
     for path in sorted(runs_dir(out).glob("*.json")):
         try:
-            records.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as exc:
-            warnings.warn(f"{path}: unreadable run record skipped ({exc})", stacklevel=2)
+            records.append(_parse_record(path))
+        except (OSError, ValueError) as exc:
+            warnings.warn(f"{path}: unreadable run record skipped ({str(exc).splitlines()[0]})", stacklevel=2)
     return records
 
 
 def read_record(out: Path, run_id: str) -> dict | None:
     """The record of one run, or None when it is missing or unreadable (an unfinished run)."""
     try:
-        return json.loads(run_path(out, run_id).read_text())
-    except (OSError, json.JSONDecodeError):
+        return _parse_record(run_path(out, run_id))
+    except (OSError, ValueError):
         return None
+
+
+def trace_intact(out: Path, record: dict) -> bool:
+    """Whether the run's trace file has the size its record states (records without one: it exists or is
+    not expected). Cheap, for resuming; ``load_trace`` checks the SHA-256 too."""
+    path = trace_path(out, record["run_id"])
+    if "trace_bytes" not in record:
+        return True
+    try:
+        return path.stat().st_size == record["trace_bytes"]
+    except OSError:
+        return False
 
 
 def json_bytes(value) -> bytes:
@@ -116,8 +193,9 @@ def json_bytes(value) -> bytes:
 
 
 def finished_records(out: Path) -> dict[str, dict]:
-    """Runs already done in DIR by run id: readable records whose status is not ``error`` (errors rerun)."""
-    return {r["run_id"]: r for r in read_runs(out) if r.get("status") != "error" and "run_id" in r}
+    """Runs already done in DIR by run id: readable records whose status is not ``error`` (errors rerun)
+    and whose trace is intact (``trace_intact``): a damaged run is rerun."""
+    return {r["run_id"]: r for r in read_runs(out) if r.get("status") != "error" and trace_intact(out, r)}
 
 
 def finished_ids(out: Path) -> set[str]:
@@ -159,10 +237,20 @@ def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fr
     atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
 
 
-def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:
-    """The arrays of one stored run (see ``write_run``)."""
-    with np.load(trace_path(out, run_id)) as data:
-        return {k: data[k] for k in data.files}
+def load_trace(out: Path, run_id: str, record: dict | None = None) -> dict[str, np.ndarray]:
+    """The arrays of one stored run (see ``write_run``), or DamagedRunError naming it when the trace is
+    missing, not an NPZ, or differs from the ``trace_sha256`` of its record (read from DIR when not given)."""
+    path = trace_path(out, run_id)
+    record = record if record is not None else read_record(out, run_id) or {}
+    try:
+        data = path.read_bytes()
+        if "trace_sha256" in record and hashlib.sha256(data).hexdigest() != record["trace_sha256"]:
+            raise ValueError("its SHA-256 differs from the record's trace_sha256")
+        with np.load(io.BytesIO(data)) as arrays:
+            return {k: arrays[k] for k in arrays.files}
+    except Exception as exc:  # OSError, ValueError, zipfile.BadZipFile, EOFError ...: every way an NPZ breaks
+        raise DamagedRunError(f"run {run_id}: damaged trace {path} ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                              "rerun the suite into this folder to redo it") from None
 
 
 def run_ids(out: Path) -> list[str]:
@@ -172,7 +260,7 @@ def run_ids(out: Path) -> list[str]:
 
 def remove_stale_temporaries(out: Path) -> None:
     """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
-    for folder in (runs_dir(out), traces_dir(out)):
+    for folder in (Path(out), runs_dir(out), traces_dir(out)):
         for tmp in folder.glob(".*.tmp"):
             tmp.unlink(missing_ok=True)
 

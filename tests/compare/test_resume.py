@@ -130,3 +130,104 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_runs(reference, tmp_path):
     assert len(done) >= 2
     ref = {rid: comparable(json.loads((reference / "ref" / "runs" / f"{rid}.json").read_text())) for rid in done}
     assert {rid: comparable(json.loads((out / "runs" / f"{rid}.json").read_text())) for rid in done} == ref
+
+
+@pytest.mark.parametrize("damage", ["latin1", "json_list", "json_string", "no_run_id"])
+def test_a_damaged_record_is_rerun(damage, reference, tmp_path):
+    import shutil
+    out = tmp_path / "rec"
+    shutil.copytree(reference / "ref", out)
+    victim = sorted((out / "runs").glob("*.json"))[0]
+    victim.write_bytes({"latin1": '{"run_id": "caf\xe9"}'.encode("latin-1"), "json_list": b"[1, 2]",
+                        "json_string": b'"ok"', "no_run_id": b'{"status": "ok"}'}[damage])
+    with pytest.warns(UserWarning, match=f"{victim.name}: unreadable run record skipped"):
+        assert victim.stem not in finished_ids(out)
+        run_suite(load_suite(str(reference / "resume.toml")), out, jobs=1)
+    assert folder_state(out)[:3] == folder_state(reference / "ref")[:3]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage_same_size", "deleted"])
+def test_a_damaged_trace_is_detected(damage, reference, tmp_path):
+    import shutil
+    from lanebench.compare.store import DamagedRunError, trace_path
+    out = tmp_path / "tr"
+    shutil.copytree(reference / "ref", out)
+    rid = sorted(p.stem for p in (out / "runs").glob("*.json"))[0]
+    path = trace_path(out, rid)
+    data = path.read_bytes()
+    record = json.loads((out / "runs" / f"{rid}.json").read_text())
+    assert record["trace_bytes"] == len(data)  # the checksum stored with the record is the file's
+    import hashlib
+    assert record["trace_sha256"] == hashlib.sha256(data).hexdigest()
+    if damage == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "garbage_same_size":
+        path.write_bytes(bytes(len(data)))
+    else:
+        path.unlink()
+    with pytest.raises(DamagedRunError, match=f"run {rid}: damaged trace"):
+        load_trace(out, rid)
+    if damage != "garbage_same_size":  # size differs: a resume reruns it (same size: found when read)
+        assert rid not in finished_ids(out)
+        run_suite(load_suite(str(reference / "resume.toml")), out, jobs=1)
+        assert folder_state(out)[:3] == folder_state(reference / "ref")[:3]
+
+
+def test_plot_and_report_name_and_skip_a_damaged_trace(reference, tmp_path, capsys):
+    import shutil
+    from lanebench.compare.cli import main
+    from lanebench.compare.store import trace_path
+    out = tmp_path / "pl"
+    shutil.copytree(reference / "ref", out)
+    rid = sorted(p.stem for p in (out / "runs").glob("*.json"))[0]
+    trace_path(out, rid).write_bytes(b"garbage")
+    assert main(["plot", str(out), "--format", "png"]) == 0
+    err = capsys.readouterr().err
+    assert f"lanebench: warning: run {rid}: damaged trace" in err
+    assert main(["report", str(out)]) == 0
+    assert f"run {rid}: damaged trace" in capsys.readouterr().err
+    assert main(["plot", str(out), "--run", rid]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"lanebench: error: run {rid}: damaged trace {trace_path(out, rid)} (its SHA-256 differs from the "
+        "record's trace_sha256); "
+        "rerun the suite into this folder to redo it"]
+
+
+def test_a_second_writer_is_refused_while_the_lock_is_held_and_admitted_after_a_kill(reference, tmp_path, capsys):
+    import shutil
+    from lanebench.compare.cli import main
+    out = tmp_path / "locked"
+    shutil.copytree(reference / "ref", out)
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\n"
+                               "from lanebench.compare.store import folder_lock\n"
+                               f"with folder_lock({str(out)!r}, 'test holder'):\n"
+                               "    print('held', flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        for argv in (["run", str(reference / "resume.toml"), "--out", str(out), "--jobs", "1"],
+                     ["falsify", str(reference / "resume.toml"), "--out", str(out)]):
+            before = sorted(p.name for p in out.iterdir())
+            assert main(argv) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and f"{out}: results folder in use by pid {holder.pid} (test holder)" in err[0], err
+            assert sorted(p.name for p in out.iterdir()) == before  # nothing written, invocation.json included
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    assert main(["run", str(reference / "resume.toml"), "--out", str(out), "--jobs", "1"]) == 0  # lock freed by the kill
+
+
+def test_another_suites_results_are_not_mixed_in_without_mix(reference, tmp_path, capsys):
+    import shutil
+    from lanebench.compare.cli import main
+    out = tmp_path / "mixed"
+    shutil.copytree(reference / "ref", out)
+    other = tmp_path / "other.toml"
+    other.write_text((reference / "resume.toml").read_text().replace('name = "resume"', 'name = "other"'))
+    n = len(list((out / "runs").glob("*.json")))
+    assert main(["run", str(other), "--out", str(out), "--jobs", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"lanebench: error: {out}: holds {n} runs of suite 'resume', not 'other'; give another --out, "
+                   "or --mix to add this suite's runs to them"]
+    assert main(["run", str(other), "--out", str(out), "--jobs", "1", "--mix"]) == 0
+    assert len(list((out / "runs").glob("*.json"))) == n  # run ids do not hash the suite's name: the same runs
