@@ -8,11 +8,13 @@ only the runs in flight; rerunning skips the finished ones. Results do not depen
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import importlib
 import importlib.util
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import traceback
 import warnings
@@ -102,9 +104,22 @@ def _single_threaded_children():
                 os.environ[key] = value
 
 
-def _worker_init() -> None:
-    # Ctrl-C reaches the whole process group: the parent handles it, workers finish their run.
+PR_SET_PDEATHSIG = 1  # prctl(2) option: the signal a process gets when the thread that forked it dies
+
+
+def _worker_init(parent: int) -> None:
+    """Ctrl-C reaches the whole process group: the parent handles it, workers finish their run.
+
+    A worker must not outlive the sweep's process (a SIGKILL of the parent alone would leave it
+    writing): on Linux the kernel sends it SIGKILL when its parent dies (prctl PR_SET_PDEATHSIG; the
+    pool starts its workers from the thread that submits); if the parent is already gone, it exits.
+    Elsewhere an orphaned worker finishes its run and exits when it finds the pool's queue closed."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:  # it died before prctl took effect
+        os._exit(1)
 
 
 def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
@@ -261,7 +276,7 @@ def _pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
     """The local process pool (one BLAS thread per worker, SIGINT left to the parent)."""
     ctx = _pool_context()
     with _single_threaded_children():  # for the whole pool: it starts workers as runs are submitted
-        pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
+        pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
         try:
             yield pool
         finally:

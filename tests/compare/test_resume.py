@@ -231,3 +231,37 @@ def test_another_suites_results_are_not_mixed_in_without_mix(reference, tmp_path
                    "or --mix to add this suite's runs to them"]
     assert main(["run", str(other), "--out", str(out), "--jobs", "1", "--mix"]) == 0
     assert len(list((out / "runs").glob("*.json"))) == n  # run ids do not hash the suite's name: the same runs
+
+
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children") as fh:
+        return [int(c) for c in fh.read().split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal: Linux")
+def test_pool_workers_exit_when_their_parent_is_killed_alone(tmp_path):
+    slow = tmp_path / "slow.toml"
+    slow.write_text(suite_toml("slow", '\n[[scenarios]]\nid = "e"\n'
+                               'reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }\n'
+                               'x0 = [1.1, 0.2, 0.0]\n', seeds=40, horizon=5.0))
+    proc = subprocess.Popen([sys.executable, "-m", "lanebench", "run", str(slow), "--out", str(tmp_path / "o"),
+                             "--jobs", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(_children(proc.pid)) < 2:  # the pool's workers have started
+        time.sleep(0.05)
+    workers = _children(proc.pid)
+    assert len(workers) >= 2 and proc.poll() is None
+    proc.send_signal(signal.SIGKILL)  # the parent alone: its workers are not signalled
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(map(_alive, workers)):
+        time.sleep(0.05)
+    assert not any(map(_alive, workers)), "orphaned pool workers still running 10 s after the parent's death"
