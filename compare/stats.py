@@ -27,6 +27,7 @@ from lanebench.plants.errors import LanebenchError
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 20240  # default seed of the bootstrap resampling
+TAINTED = " †"  # appended to the cells of a row that summarises errored or diverged runs
 STAT_METRICS = ("time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper", "updates",
                 "compute_p50_ms")  # the default selection; what each one is comes from compare.metrics.METRIC
 
@@ -110,8 +111,8 @@ def _groups(summary: pd.DataFrame):
 
 
 def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_SEED) -> pd.DataFrame:
-    """One row per (scenario, controller): runs, failed, n (runs with metrics), the violation rate
-    with its Wilson interval, and <metric>_mean, _median, _ci_lo, _ci_hi for each metric."""
+    """One row per (scenario, controller): runs, failed (not ok), errored, diverged, n (runs with metrics),
+    the violation rate with its Wilson interval, and <metric>_mean, _median, _ci_lo, _ci_hi for each metric."""
     check_metrics(summary, metrics)
     rows = []
     for (scenario, controller), group, done in _groups(summary):
@@ -119,7 +120,8 @@ def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_
         k = int(np.nansum(numeric(done["violated"]))) if n else 0
         lo, hi = wilson(k, n)
         row = {"scenario": scenario, "controller": controller, "runs": len(group),
-               "failed": int((group["status"] != "ok").sum()), "n": n, "violations": k,
+               "failed": int((group["status"] != "ok").sum()), "errored": int((group["status"] == "error").sum()),
+               "diverged": int((group["status"] == "diverged").sum()), "n": n, "violations": k,
                "violation_rate": k / n if n else math.nan, "violation_lo": lo, "violation_hi": hi}
         for m in metrics:
             x = numeric(done[m])
@@ -185,11 +187,14 @@ def _best(values: pd.Series, higher: bool) -> pd.Series:
 def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS, violation: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The describe() frame as a table of text cells and the mask of best cells per column and scenario.
 
-    Columns: scenario, controller, n (runs each cell summarises), violation rate [Wilson 95 %]
-    (if ``violation``), then per metric its mean [bootstrap 95 % CI] and median.
+    Columns: scenario, controller, n (runs each cell summarises), errored and diverged (run counts),
+    violation rate [Wilson 95 %] (if ``violation``), then per metric its mean [bootstrap 95 % CI] and median.
+    A row with an errored or diverged run has its cells marked TAINTED and is never the best of a column.
     """
-    cells = pd.DataFrame({"scenario": desc["scenario"], "controller": desc["controller"], "n": desc["n"]})
-    bold = pd.DataFrame(False, index=desc.index, columns=["scenario", "controller", "n"])
+    cells = pd.DataFrame({"scenario": desc["scenario"], "controller": desc["controller"], "n": desc["n"],
+                          "errored": desc["errored"], "diverged": desc["diverged"]})
+    bold = pd.DataFrame(False, index=desc.index, columns=list(cells.columns))
+    clean = (desc["errored"] == 0) & (desc["diverged"] == 0)
     groups = desc.groupby("scenario", sort=False).groups
     columns = []
     if violation:
@@ -207,7 +212,8 @@ def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS, violation: bool = True
         bold[col] = False
         for idx in groups.values():
             if len(idx) > 1:
-                bold.loc[idx, col] = _best(desc.loc[idx, source], higher)
+                bold.loc[idx, col] = _best(desc.loc[idx, source].where(clean[idx]), higher)
+        cells[col] = cells[col].where(clean, cells[col] + TAINTED)
     return cells, bold[cells.columns]
 
 

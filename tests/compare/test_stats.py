@@ -111,3 +111,21 @@ def test_tables_mark_the_best_cell_per_column():
     tex = render(cells, "latex", bold)
     assert tex.count(r"\textbf{") == int(bold.to_numpy().sum())
     assert r"J\_quad mean [95\% CI]" in tex
+
+
+def test_a_diverged_or_errored_row_is_marked_counted_and_never_bold():
+    summary = make_summary()
+    better = summary.index[summary["controller"] == "better"]
+    summary.loc[better[:1], "status"] = "diverged"  # "better" has the lowest J_quad (by 0.5 on every seed)
+    summary.loc[summary.index[summary["controller"] == "same"][:2], "status"] = "error"
+    desc = stats.describe(summary, ("J_quad",))
+    cells, bold = stats.stats_table(desc, ("J_quad",))
+    row = {c: i for i, c in enumerate(cells["controller"])}
+    assert (cells.loc[row["better"], "diverged"], cells.loc[row["better"], "errored"]) == (1, 0)
+    assert (cells.loc[row["same"], "diverged"], cells.loc[row["same"], "errored"]) == (0, 2)
+    assert (cells.loc[row["base"], "diverged"], cells.loc[row["base"], "errored"]) == (0, 0)
+    for col in ("J_quad mean [95% CI]", "J_quad median", "violation rate [95% CI]"):
+        assert not bold.loc[row["better"], col] and not bold.loc[row["same"], col]
+        assert cells.loc[row["better"], col].endswith(stats.TAINTED) and cells.loc[row["same"], col].endswith(" †")
+        assert not cells.loc[row["base"], col].endswith(stats.TAINTED)
+    assert bold.loc[row["base"], "J_quad mean [95% CI]"]  # the only clean row is the best of what is left
