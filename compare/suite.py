@@ -470,8 +470,8 @@ def _scenario(row: dict, where: str) -> dict:
         if key not in row:
             _fail(where, key, None, "is required")
     ref = row["reference"]
-    if not isinstance(ref, dict) or "kind" not in ref:
-        _fail(where, "reference", ref, "must be a table with a 'kind'")
+    if not isinstance(ref, dict) or not isinstance(ref.get("kind"), str):
+        _fail(where, "reference", ref, "must be a table with a 'kind' (a reference name, see `lanebench list`)")
     limits = row["limits"]
     if not isinstance(limits, dict):
         _fail(where, "limits", limits, "must be a table with v_max and w_max (and optionally v_min, w_min)")

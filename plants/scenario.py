@@ -138,9 +138,8 @@ class Scenario:
         for key in ("v_max", "w_max"):
             if key not in lim:
                 raise ConfigError(f"limits.{key}", None, "is required")
-        neg = lambda v: -v if isinstance(v, (int, float)) and not isinstance(v, bool) else v  # noqa: E731
-        limits = Limits(lim.get("v_min", neg(lim["v_max"])), lim["v_max"], lim.get("w_min", neg(lim["w_max"])),
-                        lim["w_max"])
+            check_number(f"limits.{key}", lim[key])  # before -v_max becomes v_min's default
+        limits = Limits(lim.get("v_min", -lim["v_max"]), lim["v_max"], lim.get("w_min", -lim["w_max"]), lim["w_max"])
         return cls(reference=make_reference(ref.pop("kind"), **ref), limits=limits, **spec)
 
     def to_spec(self) -> dict:
