@@ -6,7 +6,10 @@ k = 0 and at every step where ``due()`` is true; an input must be two numbers (v
 held input is clipped to the actuator box, the scenario's model mismatch (actuator gains,
 input delay) and input disturbance act on it (Scenario docstring), the plant takes one RK4
 step of dt, and ``advance(t, measured state at t, clipped input, dt)`` is called with the
-state the step started from.
+state the step started from. With a scenario ``latency`` of L steps, an input requested at step k
+is held from step k + L on (the previous one acts until then); while a request is in flight the
+controller is not sampled, and a trigger that fires meanwhile counts one deadline miss for that
+request.
 ``update()`` (inside ``sample``) and ``due()`` are timed separately with perf_counter.
 A controller that raises ends the run with status ``error``, one that returns a
 non-finite input with ``diverged``; both keep the trace up to that step and the
@@ -35,7 +38,9 @@ class Trace:
 
     t (N+1,) [s]; x (N+1, 3) true state; x_ref (N+1, 3) reference; u (N, 2) input after the box
     (before the disturbance); u_cmd (N, 2) as the controller requested it; updated (N,) bool;
-    update_time (updates,) [s] per update; due_time [s] total spent in due() over due_calls calls.
+    update_time (updates,) [s] per update; due_time [s] total spent in due() over due_calls calls;
+    applied (N,) bool: steps at which a new input started to act (``updated`` without latency);
+    deadline_misses: requests during which the trigger fired again before their input was ready.
     """
 
     t: np.ndarray
@@ -47,6 +52,8 @@ class Trace:
     update_time: np.ndarray
     due_time: float
     due_calls: int
+    applied: np.ndarray = None
+    deadline_misses: int = 0
     status: str = "ok"
     message: str = ""
     diagnostics: dict = field(default_factory=dict)
@@ -74,6 +81,9 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
     x, y, th = scenario.x0
     states = [(x, y, th)]
     upd_k, upd_u, upd_dt = [], [], []
+    latency = scenario.latency_steps  # None: measured per update
+    app_k, app_u = (upd_k, upd_u) if latency == 0 else ([], [])  # when each input starts to act
+    pending, missed, misses = None, False, 0  # (ready step, input) of the request in flight
     due_time, due_calls = 0.0, 0
     status, message = "ok", ""
     vc = wc = 0.0
@@ -89,11 +99,21 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 meas = (x + n[0], y + n[1], th + n[2])
             else:
                 meas = (x, y, th)
+            if pending is not None and k >= pending[0]:
+                held = v, w = pending[1]
+                app_k.append(k)
+                app_u.append(held)
+                vc = v_lo if v < v_lo else v_hi if v > v_hi else v
+                wc = w_lo if w < w_lo else w_hi if w > w_hi else w
+                pending = None
             if k:
                 t0 = perf_counter()
                 fire = due(t, meas, held)
                 due_time += perf_counter() - t0
                 due_calls += 1
+                if fire and pending is not None:  # the processor is still computing the last request
+                    misses += not missed
+                    missed, fire = True, False
             else:
                 fire = True
             if fire:
@@ -107,11 +127,18 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 if not (math.isfinite(v) and math.isfinite(w)):
                     status, message = "diverged", f"non-finite input u = ({v}, {w}) at t = {t:.6g} s (step {k})"
                     break
-                held = (v, w)
                 upd_k.append(k)
-                upd_u.append(held)
-                vc = v_lo if v < v_lo else v_hi if v > v_hi else v
-                wc = w_lo if w < w_lo else w_hi if w > w_hi else w
+                upd_u.append((v, w))
+                lag = latency if latency is not None else math.ceil(upd_dt[-1] / dt)
+                if lag:
+                    pending, missed = (k + lag, (v, w)), False
+                else:
+                    if latency is None:
+                        app_k.append(k)
+                        app_u.append((v, w))
+                    held = (v, w)
+                    vc = v_lo if v < v_lo else v_hi if v > v_hi else v
+                    wc = w_lo if w < w_lo else w_hi if w > w_hi else w
             if disturbance is not None:
                 dv, dw = disturbance[k]
             if delay:
@@ -126,22 +153,27 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
             k = N
     except Exception:
         status, message = "error", traceback.format_exc()
-    return _trace(scenario, states, k, upd_k, upd_u, upd_dt, due_time, due_calls, status, message,
+    return _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls, misses, status, message,
                   controller)
 
 
-def _trace(scenario, states, k, upd_k, upd_u, upd_dt, due_time, due_calls, status, message, controller):
-    """Assemble the arrays of a run that completed k steps (held inputs forward-filled)."""
+def _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls, misses, status, message,
+           controller):
+    """Assemble the arrays of a run that completed k steps (held inputs forward-filled from the steps
+    app_k at which they started to act; zero before the first)."""
     X = np.array(states[:k + 1], dtype=float)
     bad = ~np.isfinite(X).all(axis=1)
     if bad.any() and status == "ok":
         k = int(np.argmax(bad)) - 1
         status, message = "diverged", f"non-finite plant state at t = {(k + 1) * scenario.dt:.6g} s (step {k + 1})"
         X = X[:k + 1]
-    upd_k = [i for i in upd_k if i < k]
     updated = np.zeros(k, dtype=bool)
-    updated[upd_k] = True
-    u_cmd = np.array(upd_u[:len(upd_k)], dtype=float).reshape(-1, 2)[np.cumsum(updated) - 1] if k else np.zeros((0, 2))
+    updated[[i for i in upd_k if i < k]] = True
+    app_k = [i for i in app_k if i < k]
+    applied = np.zeros(k, dtype=bool)
+    applied[app_k] = True
+    held = np.vstack([np.zeros((1, 2)), np.array(app_u[:len(app_k)], dtype=float).reshape(-1, 2)])
+    u_cmd = held[np.cumsum(applied)]
     lim = scenario.limits
     u = np.clip(u_cmd, lim.lower, lim.upper)
     t = np.arange(k + 1) * scenario.dt
@@ -152,5 +184,5 @@ def _trace(scenario, states, k, upd_k, upd_u, upd_dt, due_time, due_calls, statu
         if status == "ok":
             status, message = "error", "diagnostics() failed:\n" + traceback.format_exc()
     return Trace(t=t, x=X, x_ref=scenario.reference.states(t), u=u, u_cmd=u_cmd, updated=updated,
-                 update_time=np.array(upd_dt), due_time=due_time, due_calls=due_calls,
-                 status=status, message=message, diagnostics=diagnostics)
+                 update_time=np.array(upd_dt), due_time=due_time, due_calls=due_calls, applied=applied,
+                 deadline_misses=misses, status=status, message=message, diagnostics=diagnostics)

@@ -26,7 +26,7 @@ from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameErro
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
 SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
 SCENARIO_KEYS = ("id", "reference", "lane_half_width", "x0", "horizon", "dt", "limits", "noise_std",
-                 "disturbance", "actuator_gain", "input_delay", "allow_outside_start", "sweep")
+                 "disturbance", "actuator_gain", "input_delay", "latency", "allow_outside_start", "sweep")
 # Sweep axes, in the fixed order in which grids are expanded and random draws are made.
 #   offset [r_hw]   initial lateral offset along the reference normal at t = 0, a fraction of r_hw in (-1, 1)
 #   heading [rad]   initial heading relative to theta_d(0)

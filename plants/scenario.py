@@ -34,6 +34,16 @@ def _disturbance(value) -> tuple:
     return _finite_vector("disturbance", value, 2)
 
 
+def _latency(value):
+    """``"none"``, ``"measured"`` or ``{"fixed_ms": x}`` with x >= 0 finite [ms] (0 ms is ``"none"``)."""
+    if value in ("none", "measured"):
+        return value
+    if isinstance(value, dict) and set(value) == {"fixed_ms"}:
+        check_number("latency.fixed_ms", value["fixed_ms"], "non-negative", "ms")
+        return {"fixed_ms": float(value["fixed_ms"])} if value["fixed_ms"] > 0 else "none"
+    raise ConfigError("latency", value, 'must be "none", "measured" or { fixed_ms = x }')
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One closed-loop setting, validated on construction.
@@ -51,6 +61,9 @@ class Scenario:
     actuator_gain: model mismatch on the plant only: (k_v, k_w) multiply the boxed input the plant receives.
     input_delay: model mismatch on the plant only: the plant receives the boxed input of input_delay
         steps earlier (zero input before the first command arrives).
+    latency: computation latency of every controller update: ``"none"`` (the input acts at the step it
+        was requested), ``{"fixed_ms": x}`` (it acts ceil(x / dt) steps later) or ``"measured"`` (each
+        update's own measured compute time, rounded up to whole steps; not bit-reproducible).
     allow_outside_start: accept an x0 outside the geometric lane.
 
     Plant input at step k: (k_v v_box[k - D], k_w w_box[k - D]) + d[k]; controllers keep the nominal model.
@@ -66,6 +79,7 @@ class Scenario:
     disturbance: tuple = (0.0, 0.0)
     actuator_gain: tuple[float, float] = (1.0, 1.0)
     input_delay: int = 0
+    latency: str | dict = "none"
     allow_outside_start: bool = False
     model: Unicycle = field(default_factory=Unicycle, compare=False, repr=False)
 
@@ -90,6 +104,7 @@ class Scenario:
         if len(self.disturbance_knots) > self.steps:
             raise ConfigError("disturbance", [list(d) for d in self.disturbance],
                               f"has more knots than the run has steps ({self.steps})")
+        set_("latency", _latency(self.latency))
         if not isinstance(self.allow_outside_start, bool):
             raise ConfigError("allow_outside_start", self.allow_outside_start, "must be true or false")
         set_("lane", Lane(self.reference, self.lane_half_width))
@@ -104,6 +119,16 @@ class Scenario:
     def steps(self) -> int:
         """Number of integration steps N = horizon / dt."""
         return int(round(self.horizon / self.dt))
+
+    @property
+    def latency_steps(self) -> int | None:
+        """Steps from a request to its input acting: 0 without latency, ceil(fixed_ms / dt) for a
+        fixed latency (a 1e-9 relative tolerance absorbs decimal round-off), None when measured."""
+        if self.latency == "none":
+            return 0
+        if self.latency == "measured":
+            return None
+        return math.ceil(self.latency["fixed_ms"] * 1e-3 / self.dt * (1 - 1e-9))
 
     @property
     def disturbance_knots(self) -> np.ndarray:
@@ -139,7 +164,7 @@ class Scenario:
     def to_spec(self) -> dict:
         """The resolved, JSON-friendly spec of this scenario, every default filled in (``from_spec`` inverts it).
 
-        The model-mismatch keys appear only when they differ from the nominal plant, so the specs,
+        The model-mismatch and latency keys appear only when they differ from the nominal plant, so the specs,
         and hence the run ids, of scenarios without mismatch are what they were before those keys.
         """
         lim = self.limits
@@ -154,4 +179,6 @@ class Scenario:
             spec["actuator_gain"] = list(self.actuator_gain)
         if self.input_delay:
             spec["input_delay"] = self.input_delay
+        if self.latency != "none":
+            spec["latency"] = self.latency
         return spec
