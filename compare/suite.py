@@ -340,7 +340,7 @@ def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> 
         _fail(where, "mode", mode, "must be 'grid' or 'random'")
     axes = [a for a in SWEEP_AXES if a in sweep]
     if not axes:
-        _fail(where, "", sweep, f"names no axis; axes: {', '.join(SWEEP_AXES)}")
+        _fail(where.rstrip("."), "", sweep, f"names no axis; axes: {', '.join(SWEEP_AXES)}")
     knots = sweep.get("knots", 1)
     if isinstance(knots, bool) or not isinstance(knots, int) or knots < 1 or (mode == "grid" and knots != 1):
         _fail(where, "knots", knots, "must be a positive integer (random mode; a grid's values are constants)")
@@ -480,6 +480,8 @@ def _scenario(row: dict, where: str) -> dict:
         scenario = Scenario.from_spec({k: v for k, v in row.items() if k != "id"})
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
+    except UnknownNameError as exc:  # the reference kind
+        raise ConfigError(where + "reference.kind", exc.name, str(exc)) from None
     return scenario.to_spec()
 
 
@@ -512,6 +514,9 @@ def _controller(where: str, row: dict) -> dict:
         return controllers.make(kind, **params).resolved()
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
-    except (UnknownNameError, PluginError) as exc:
+    except UnknownNameError as exc:
+        field, value = ("trigger.kind", exc.name) if exc.what == "trigger kind" else ("kind", kind)
+        raise ConfigError(where + field, value, str(exc)) from None
+    except PluginError as exc:
         raise ConfigError(where + "kind", kind, str(exc).splitlines()[0]) from None
 

@@ -8,9 +8,10 @@ the next one is due (``due``). ``t`` is time [s], ``x`` the measured state, and
 
 from __future__ import annotations
 
+import inspect
 import math
 
-from lanebench.plants.errors import ConfigError, UnknownNameError, check_number
+from lanebench.plants.errors import ConfigError, UnknownNameError, check_keys, check_number
 from lanebench.plants.frames import wrap
 
 
@@ -156,8 +157,12 @@ def make_trigger(spec) -> Trigger:
     params = dict(spec)
     kind = params.pop("kind")
     if kind not in TRIGGERS:
-        raise UnknownNameError("trigger kind", kind, list(TRIGGERS))
-    try:
-        return TRIGGERS[kind](**params)
-    except TypeError as exc:
-        raise ConfigError("trigger", spec, f"bad parameters for {kind}: {exc}") from None
+        raise UnknownNameError("trigger kind", str(kind), list(TRIGGERS))
+    cls = TRIGGERS[kind]
+    accepted = [name for name in inspect.signature(cls).parameters]
+    check_keys(params, accepted, "trigger.", kind)
+    missing = [name for name, p in inspect.signature(cls).parameters.items()
+               if p.default is inspect.Parameter.empty and name not in params]
+    if missing:
+        raise ConfigError(f"trigger.{missing[0]}", None, f"is required by a {kind} trigger")
+    return cls(**params)
