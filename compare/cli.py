@@ -192,9 +192,10 @@ def cmd_falsify(args) -> int:
     if args.dask is not None and not dask_available():
         raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
     suite = load_suite(args.suite, imports=tuple(args.imports), allow_large=args.allow_large)
-    out = _results_folder(args.out, Path("lanebench-results") / suite.name / "falsify")
     options = dict(controllers=args.controllers, scenarios=args.scenarios, budget=args.budget, method=args.method,
                    seed=args.seed, until_violation=args.until_violation)
+    fz.check_options(suite, args.controllers, args.scenarios, args.budget, args.method, args.seed)  # before writing
+    out = _results_folder(args.out, Path("lanebench-results") / suite.name / "falsify")
     with folder_lock(out, f"lanebench falsify {args.suite}"):
         searches = _interruptible(out, lambda bar: fz.falsify(suite, out, jobs=args.jobs, dask=args.dask,
                                                               progress=bar, **options))

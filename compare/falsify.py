@@ -284,6 +284,16 @@ def falsify(suite: Suite, out: Path, *, controllers=None, scenarios=None, budget
     seed gives the same search); until_violation: stop a pair's search at its first violation.
     jobs, dask: as for ``run_suite``. Returns one Search per pair (scenario-major).
     """
+    sids, cids, boxes = check_options(suite, controllers, scenarios, budget, method, seed)
+    out = Path(out)
+    with folder_lock(out, f"falsify {suite.name}"):
+        return _falsify_locked(suite, out, sids, cids, boxes, budget, method, seed, jobs, dask, until_violation,
+                               progress)
+
+
+def check_options(suite: Suite, controllers, scenarios, budget: int, method: str, seed: int):
+    """LanebenchError naming the first bad option of ``falsify``; else the scenario ids, controller ids and
+    search boxes it selects."""
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise LanebenchError(f"--budget: must be a positive number of runs, got {budget!r}")
     if method not in METHODS:
@@ -292,11 +302,7 @@ def falsify(suite: Suite, out: Path, *, controllers=None, scenarios=None, budget
         raise LanebenchError(f"--seed: must be a non-negative integer, got {seed!r}")
     sids = _pick("--scenarios", scenarios, [sid for sid, _ in suite.scenarios])
     cids = _pick("--controllers", controllers, [cid for cid, _ in suite.controllers])
-    boxes = {sid: search_box(suite, sid) for sid in sids}
-    out = Path(out)
-    with folder_lock(out, f"falsify {suite.name}"):
-        return _falsify_locked(suite, out, sids, cids, boxes, budget, method, seed, jobs, dask, until_violation,
-                               progress)
+    return sids, cids, {sid: search_box(suite, sid) for sid in sids}
 
 
 def _falsify_locked(suite, out, sids, cids, boxes, budget, method, seed, jobs, dask, until_violation, progress):

@@ -295,3 +295,4 @@ def test_bad_option_is_one_line_exit_2(name, tmp_path, capsys):
     lines = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and lines[0].startswith("lanebench: error: "), lines
     assert named in lines[0], lines[0]
+    assert not (tmp_path / "res").exists() and not (tmp_path / "o").exists()  # refused before writing
