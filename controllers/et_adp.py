@@ -21,10 +21,19 @@ the gradient in eqs. 33 and 36 is that of the held policy (weights of t_k^+ unde
 R_u in the residual is evaluated at the policy's held mismatch u_mm(t_k) (|u_mm| <= ubar, so R_u stays
 finite), not at u_held - u_ss(t); delta_k uses W(t_k^-) and drives both the jump and the following flow.
 
-Bases (23 terms, each zero at e = 0): the same 23 monomials -- all 16 of degree 2 and 3, the 6
-squares of the degree-2 monomials, and a b c^2 -- of either the error rotated into the reference
-frame, (a, b, c) = (R(theta_d)' (p - p_d), e_theta) ("frame_poly"), or the world-frame error
-(a, b, c) = (e_x, e_y, e_theta) ("world_poly").
+Bases: see ``lanebench.controllers.adp_basis`` (frame_poly, world_poly, even_poly: 23 terms;
+quadratic: 6).
+
+Barrier (Sec. IV-C as printed with the defaults lookahead = 0, schedule = "cosine"): h_cbf = r_hw - |e_lat|
+depends on the position only, so G'(z) grad B_bound has no w component; and the printed s(h) makes
+dB_bound/dh weakest at the lane edge (-k_p / c^2 = -3.5 at h = 0 against -26.4 at mid-lane) and
+reverse sign 8.2 mm outside the lane (``bounded_barrier``). Two config fields repair this:
+  * lookahead = l > 0: h = r_hw - l - |e_lat(p_l)| at the look-ahead point p_l = p + l (cos th, sin th)
+    (the cbf_qp barrier; with lane_mode = geometric, h >= 0 implies the robot is in the lane); then
+    dh/dth = l n'(-sin th, cos th) (-sgn e_lat) and the barrier acts through w as well as v;
+  * schedule = "monotone": s(h) = (1 - h/r)^2 with r = r_hw - l (the largest h), and 1/(h + c) replaced
+    for h < 0 by its tangent line (1 - h/c)/c: B_bound is C^1, decreasing in h at any distance outside
+    the lane, and steepest at the edge (``repaired_barrier``).
 """
 
 from __future__ import annotations
@@ -35,55 +44,13 @@ from typing import Literal, Optional
 
 import numpy as np
 
+from lanebench.controllers.adp_basis import BASES
 from lanebench.controllers.base import Controller, Problem
 from lanebench.controllers.lqr import IDENTITY3, check_weights
 from lanebench.controllers.registry import register
 from lanebench.plants.errors import ConfigError
 
 _TAU = 2.0 * math.pi
-
-
-def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
-    """Exponents (p, q, r) of a^p b^q c^r with p + q + r = degree, in descending lexicographic order."""
-    return [(p, q, degree - p - q) for p in range(degree, -1, -1) for q in range(degree - p, -1, -1)]
-
-
-BASIS_EXPONENTS: tuple[tuple[int, int, int], ...] = tuple(
-    _monomial_exponents(2) + _monomial_exponents(3)
-    + [(2 * p, 2 * q, 2 * r) for p, q, r in _monomial_exponents(2)] + [(1, 1, 2)])
-"""The 23 exponents of Phi (l_N = 23 of Table I); none is constant or linear, so Phi(0) = 0, grad Phi(0) = 0."""
-
-GRAD_EXPONENTS: tuple[tuple[int, int, int], ...] = tuple(
-    _monomial_exponents(1) + _monomial_exponents(2) + _monomial_exponents(3))
-"""The 19 monomials of degree 1-3 that span every partial derivative of Phi (order of ``grad_monomials``)."""
-
-
-def grad_monomials(a: float, b: float, c: float) -> tuple[float, ...]:
-    """The monomials of GRAD_EXPONENTS at (a, b, c), written out: the per-step hot path."""
-    aa, ab, ac, bb, bc, cc = a * a, a * b, a * c, b * b, b * c, c * c
-    return (a, b, c, aa, ab, ac, bb, bc, cc,
-            aa * a, aa * b, aa * c, ab * b, ab * c, ac * c, bb * b, bb * c, bc * c, cc * c)
-
-
-def basis_values(a: float, b: float, c: float) -> list[float]:
-    """Phi(a, b, c): the 23 basis values."""
-    pa, pb, pc = [1.0, a, a * a, a * a * a, a * a * a * a], [1.0, b, b * b, b * b * b, b * b * b * b], \
-        [1.0, c, c * c, c * c * c, c * c * c * c]
-    return [pa[p] * pb[q] * pc[r] for p, q, r in BASIS_EXPONENTS]
-
-
-def gradient_matrix() -> np.ndarray:
-    """D (3 * 19, 23): row i * 19 + m holds the coefficient of monomial m in d Phi_j / d(a, b, c)_i."""
-    index = {e: m for m, e in enumerate(GRAD_EXPONENTS)}
-    n = len(GRAD_EXPONENTS)
-    D = np.zeros((3 * n, len(BASIS_EXPONENTS)))
-    for j, exp in enumerate(BASIS_EXPONENTS):
-        for i in range(3):
-            if exp[i]:
-                low = list(exp)
-                low[i] -= 1
-                D[i * n + index[tuple(low)], j] = exp[i]
-    return D
 
 
 def actuator_cost(u: float, ubar: float, r: float) -> float:
@@ -113,6 +80,25 @@ def bounded_barrier(h: float, r_hw: float, k_p: float, c: float) -> tuple[float,
     return s, k_p * s / den, k_p * (ds * den - s) / (den * den)
 
 
+def monotone_schedule(h: float, r: float) -> tuple[float, float]:
+    """s(h) = (1 - h/r)^2 for h <= r (0 above) and ds/dh [1/m]: 1 at the lane edge, 0 at the centre (h = r)."""
+    if h >= r:
+        return 0.0, 0.0
+    q = 1.0 - h / r
+    return q * q, -2.0 * q / r
+
+
+def repaired_barrier(h: float, r: float, k_p: float, c: float) -> tuple[float, float, float]:
+    """(s(h), B_bound, dB_bound/dh [1/m]) with s = ``monotone_schedule`` and B_bound = k_p s(h) / (h + c)
+    for h >= 0, k_p s(h) (1 - h/c) / c for h < 0 (the tangent line of 1/(h + c) at 0): C^1 and decreasing in h."""
+    s, ds = monotone_schedule(h, r)
+    if h >= 0.0:
+        inv, dinv = 1.0 / (h + c), -1.0 / ((h + c) * (h + c))
+    else:
+        inv, dinv = (1.0 - h / c) / c, -1.0 / (c * c)
+    return s, k_p * s * inv, k_p * (ds * inv + s * dinv)
+
+
 @register("et_adp")
 class EtADP(Controller):
     """Single-critic event-triggered ADP tracker with the lane-keeping reciprocal barrier."""
@@ -126,8 +112,8 @@ class EtADP(Controller):
         input weight (eq. 17); ubar: mismatch bound (eq. 14) [m/s, rad/s], None = the problem's
         (5, 5 in the paper's scenario); k_p, c: barrier gain and offset (Sec. IV-C, V).
         cbf: barrier in cost and value (scenario 2) or not (scenario 1).
-        basis: "frame_poly" (monomials of the reference-frame error) or "world_poly" (world-frame error).
-        initial_weights: 23 weights, None = U[0, 1] drawn from the run's seed (Sec. V).
+        basis: critic basis of ``adp_basis``: "frame_poly", "world_poly", "even_poly" or "quadratic".
+        initial_weights: one weight per basis term (23; 6 for quadratic), None = U[0, 1] from the run's seed (Sec. V).
         probing: where the probing signal enters: "regressor" (added to dPhi at each event, Sec. V),
           "input" (added to u_mm held at each event, clipped to ubar) or "none";
         probing_dist: "gaussian" = N(0, probing_std^2) clipped to +-probing_bound (zero mean), or
@@ -139,6 +125,9 @@ class EtADP(Controller):
           in the trigger threshold; the Bellman residual always uses eq. 33 with G(z).
         lane_mode: lateral offset for h_cbf: "paper" (normal at the current reference point) or
           "geometric" (closest path point).
+        lookahead: l [m] of the look-ahead barrier h = r_hw - l - |e_lat(p + l (cos th, sin th))|, 0 <= l < r_hw;
+          0 = the paper's h_cbf (acts through v only).
+        schedule: s(h) of B and B_bound: "cosine" (Sec. IV-C) or "monotone" (see the module docstring).
         barrier_guard: "clamp" evaluates B = k_p s / h at max(h, h_min) [m] (the paper's x0 has h = 0,
           where B is infinite); "none" uses B as is (inf for h <= 0: the run ends diverged).
         event_rule: "eq36" (the paper's trigger) or "trigger" (the configured trigger, e.g. every_step
@@ -155,7 +144,7 @@ class EtADP(Controller):
         k_p: float = 3.5
         c: float = 1.0
         cbf: bool = True
-        basis: Literal["frame_poly", "world_poly"] = "frame_poly"
+        basis: Literal["frame_poly", "world_poly", "even_poly", "quadratic"] = "frame_poly"
         initial_weights: Optional[tuple[float, ...]] = None
         probing: Literal["regressor", "input", "none"] = "regressor"
         probing_dist: Literal["gaussian", "uniform"] = "gaussian"
@@ -166,12 +155,14 @@ class EtADP(Controller):
         hold_weights: bool = True
         threshold_G: Literal["current", "event"] = "current"
         lane_mode: Literal["paper", "geometric"] = "paper"
+        lookahead: float = 0.0
+        schedule: Literal["cosine", "monotone"] = "cosine"
         barrier_guard: Literal["clamp", "none"] = "clamp"
         h_min: float = 0.01
         event_rule: Literal["eq36", "trigger"] = "eq36"
 
         def __post_init__(self):
-            for name in ("alpha_1", "alpha_2", "probing_std", "probing_until"):
+            for name in ("alpha_1", "alpha_2", "probing_std", "probing_until", "lookahead"):
                 if getattr(self, name) < 0:
                     raise ConfigError(name, getattr(self, name), "must be non-negative")
             for name in ("alpha", "gamma", "k_p", "c", "h_min", "probing_bound"):
@@ -184,9 +175,12 @@ class EtADP(Controller):
             check_weights(Q, np.diag(self.R))
             if self.ubar is not None and min(self.ubar) <= 0:
                 raise ConfigError("ubar", list(self.ubar), "must be positive")
-            if self.initial_weights is not None and len(self.initial_weights) != len(BASIS_EXPONENTS):
+            if self.basis not in BASES:
+                raise ConfigError("basis", self.basis, f"must be one of {', '.join(BASES)}")
+            size = BASES[self.basis].size
+            if self.initial_weights is not None and len(self.initial_weights) != size:
                 raise ConfigError("initial_weights", list(self.initial_weights),
-                                  f"must have {len(BASIS_EXPONENTS)} entries (l_N)")
+                                  f"must have {size} entries (l_N of basis {self.basis})")
             if self.event_rule == "trigger" and not (self.hold_feedforward and self.hold_weights):
                 raise ConfigError("event_rule", self.event_rule,
                                   "a configured trigger needs hold_feedforward = hold_weights = true")
@@ -208,6 +202,11 @@ class EtADP(Controller):
         cfg = self.config
         self.ubar = tuple(cfg.ubar) if cfg.ubar is not None else tuple(problem.mismatch_bound)
         self.r_hw = problem.lane.half_width
+        if cfg.lookahead >= self.r_hw:
+            raise ConfigError("lookahead", cfg.lookahead, f"must be below the lane half-width r_hw = {self.r_hw} m")
+        self._l, self._r_top = cfg.lookahead, self.r_hw - cfg.lookahead   # h in (-inf, r_top]
+        self._barrier_fn, self._schedule_fn = ((repaired_barrier, monotone_schedule) if cfg.schedule == "monotone"
+                                               else (bounded_barrier, schedule))
         ref = problem.reference
         self._reference = ref
         self._dt = problem.dt
@@ -218,8 +217,8 @@ class EtADP(Controller):
                                np.sin(S[:, 2]).tolist(), U[:, 0].tolist(), U[:, 1].tolist()))
         Q = cfg.Q
         self._q = (Q[0][0], Q[1][1], Q[2][2], 2 * Q[0][1], 2 * Q[0][2], 2 * Q[1][2])
-        self._D = gradient_matrix()
-        self._frame = cfg.basis == "frame_poly"
+        self._basis = basis = BASES[cfg.basis]
+        self._D, self._frame, self._grad_monomials = basis.D, basis.frame, basis.grad_monomials
         self._cbf, self._paper_lane = cfg.cbf, cfg.lane_mode == "paper"
         self._live = not (cfg.hold_feedforward and cfg.hold_weights)
         self._thr_now = cfg.threshold_G == "current" or not cfg.hold_weights
@@ -228,11 +227,11 @@ class EtADP(Controller):
         self._kv, self._kw = 1.0 / (2.0 * self.ubar[0] * cfg.R[0]), 1.0 / (2.0 * self.ubar[1] * cfg.R[1])
         self._drift_time = problem.horizon - 5.0
         W0 = (np.array(cfg.initial_weights, dtype=float) if cfg.initial_weights is not None
-              else self.rng.uniform(0.0, 1.0, len(BASIS_EXPONENTS)))
-        self.W = W0                        # W(t_k^+), numpy (23,)
+              else self.rng.uniform(0.0, 1.0, basis.size))
+        self.W = W0                        # W(t_k^+), numpy (l_N,)
         self.Wdot = np.zeros_like(W0)      # flow rate of eq. 35 over the current interval
-        # rows 0-2: coefficients of d(W(t_k^+)'Phi)/d(a, b, c) over the 19 monomials; rows 3-5: their flow rate
-        self._M = np.zeros((6, len(GRAD_EXPONENTS)))
+        # rows 0-2: coefficients of d(W(t_k^+)'Phi)/d(a, b, c) over the basis's gradient monomials; rows 3-5: their flow rate
+        self._M = np.zeros((6, len(basis.grad_exponents)))
         self._M[:3] = (self._D @ W0).reshape(3, -1)
         self._tau = 0.0                    # time since the last event [s]
         self._integral = 0.0               # running-cost integral over the open interval
@@ -276,20 +275,23 @@ class EtADP(Controller):
         else:
             a, b = dx, dy
             gva, gvb = cth, sth
-        m = grad_monomials(a, b, eth)
+        m = self._grad_monomials(a, b, eth)
         if self._cbf:
+            l = self._l
+            qx, qy = x[0] + l * cth, x[1] + l * sth                # look-ahead point (p itself for l = 0)
             if self._paper_lane:
-                e_lat, (nx, ny) = -sd * dx + cd * dy, (-sd, cd)  # n(theta_d)'(p - p_d)
+                e_lat, (nx, ny) = -sd * (qx - xd) + cd * (qy - yd), (-sd, cd)  # n(theta_d)'(p_l - p_d)
             else:
-                e_lat, (nx, ny) = self._geometric_lateral(x)
-            h = self.r_hw - abs(e_lat)
+                e_lat, (nx, ny) = self._geometric_lateral((qx, qy))
+            h = self._r_top - abs(e_lat)
             hx, hy = (-nx, -ny) if e_lat > 0 else (nx, ny) if e_lat < 0 else (0.0, 0.0)  # grad_p h
-            hv = cth * hx + sth * hy                              # G'(z) grad h (v channel only)
-            s, Bb, dBb = bounded_barrier(h, self.r_hw, self.config.k_p, self.config.c)
+            hv = cth * hx + sth * hy                              # G'(z) grad h, v channel
+            hw = l * (cth * hy - sth * hx)                        # dh/dtheta = grad_p h . l (-sin th, cos th)
+            s, Bb, dBb = self._barrier_fn(h, self._r_top, self.config.k_p, self.config.c)
         else:
-            h = hx = hy = hv = Bb = dBb = s = 0.0
+            h = hx = hy = hv = hw = Bb = dBb = s = 0.0
         self._obs_t, self._obs_x = t, x
-        self._obs = (a, b, eth, dx, dy, cth, sth, cd, sd, gva, gvb, m, h, hv, Bb, dBb, vd, wd, hx, hy, s)
+        self._obs = (a, b, eth, dx, dy, cth, sth, cd, sd, gva, gvb, m, h, hv, Bb, dBb, vd, wd, hx, hy, s, hw)
         return self._obs
 
     def _policy(self, obs, tau: float) -> tuple[float, float]:
@@ -300,6 +302,7 @@ class EtADP(Controller):
             gb += tau * db
             gc += tau * dc
         gv = obs[9] * ga + obs[10] * gb + obs[15] * obs[13]
+        gc += obs[15] * obs[21]
         uv, uw = self.ubar
         return -uv * math.tanh(gv * self._kv) + obs[16], -uw * math.tanh(gc * self._kw) + obs[17]
 
@@ -375,7 +378,7 @@ class EtADP(Controller):
     def _event_update(self, t, obs):
         cfg = self.config
         a, b, c = obs[0], obs[1], obs[2]
-        phi = np.array(basis_values(a, b, c))
+        phi = np.array(self._basis.values(a, b, c))
         Bb = obs[14]
         probing = t < cfg.probing_until
         if self._k:
@@ -414,7 +417,7 @@ class EtADP(Controller):
         else:
             px, py = ga, gb
         if cfg.cbf:
-            px, py = px + dh * obs[18], py + dh * obs[19]
+            px, py, gc = px + dh * obs[18], py + dh * obs[19], gc + dh * obs[21]
         self._P = (px, py, gc)
         cth, sth = obs[5], obs[6]
         q0v, q0w = cth * px + sth * py, gc
@@ -464,7 +467,7 @@ class EtADP(Controller):
             cfg = self.config
             if h < cfg.h_min and cfg.barrier_guard == "clamp":
                 self.guard_barrier += 1
-                r += cfg.k_p * schedule(cfg.h_min, self.r_hw)[0] / cfg.h_min
+                r += cfg.k_p * self._schedule_fn(cfg.h_min, self._r_top)[0] / cfg.h_min
             else:
                 r += cfg.k_p * obs[20] / h if h > 0 else math.inf   # B = k_p s / h_cbf
         gp2 = self._gp2 if self._gp2_t == t else self._threshold_terms(obs)
@@ -477,7 +480,7 @@ class EtADP(Controller):
     def value(self, t: float, x) -> float:
         """V_hat(z) = W(t)'Phi(z) + B_bound(z) (eqs. 28-30) at time t [s] and state x, current weights."""
         obs = self._observe(t, tuple(x))
-        return float(self.weights() @ np.array(basis_values(obs[0], obs[1], obs[2]))) + obs[14]
+        return float(self.weights() @ np.array(self._basis.values(obs[0], obs[1], obs[2]))) + obs[14]
 
     def policy(self, t: float, x) -> tuple[float, float]:
         """The continuous policy u(t) of eq. 25 with the estimate of eq. 31 (what eq. 36 compares against)."""

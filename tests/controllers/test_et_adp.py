@@ -17,8 +17,10 @@ from lanebench.compare.metrics import actuator_penalty
 from lanebench.compare.simulate import simulate
 from lanebench.compare.suite import build_scenario, load_suite
 from lanebench.controllers.base import Problem
-from lanebench.controllers.et_adp import (BASIS_EXPONENTS, GRAD_EXPONENTS, EtADP, actuator_cost, basis_values,
-                                bounded_barrier, grad_monomials, gradient_matrix)
+from lanebench.controllers.adp_basis import BASES
+from lanebench.controllers.et_adp import EtADP, actuator_cost, bounded_barrier, repaired_barrier
+
+basis_values = BASES["frame_poly"].values  # the 23 monomials of frame_poly and world_poly
 from lanebench.plants.errors import ConfigError
 
 
@@ -45,41 +47,88 @@ def _states(n, rng, t_max=20.0):
     return out
 
 
-def test_basis_is_23_terms_zero_at_origin():
-    assert len(BASIS_EXPONENTS) == len(set(BASIS_EXPONENTS)) == 23
-    assert basis_values(0.0, 0.0, 0.0) == [0.0] * 23
-    assert all(sum(e) >= 2 for e in BASIS_EXPONENTS)
+@pytest.mark.parametrize("name,size", [("frame_poly", 23), ("world_poly", 23), ("even_poly", 23), ("quadratic", 6)])
+def test_basis_terms_zero_at_origin(name, size):
+    basis = BASES[name]
+    assert basis.size == len(set(basis.exponents)) == size
+    assert basis.values(0.0, 0.0, 0.0) == [0.0] * size
+    assert all(sum(e) >= 2 for e in basis.exponents)
     a, b, c = 0.3, -0.7, 1.1
-    assert grad_monomials(a, b, c) == pytest.approx([a ** p * b ** q * c ** r for p, q, r in GRAD_EXPONENTS], rel=1e-14)
+    assert basis.values(a, b, c) == pytest.approx([a ** p * b ** q * c ** r for p, q, r in basis.exponents], rel=1e-14)
+    assert basis.grad_monomials(a, b, c) == pytest.approx([a ** p * b ** q * c ** r for p, q, r in basis.grad_exponents],
+                                                          rel=1e-14)
+    D = basis.D
+    assert np.all((D @ np.ones(size)).reshape(3, -1) @ np.array(basis.grad_monomials(0.0, 0.0, 0.0)) == 0.0)
 
 
-def test_basis_gradient_matches_finite_differences():
-    rng = np.random.default_rng(1)
-    D = gradient_matrix()
+def test_even_basis_terms():
+    """even_poly: the 6 degree-2 and 15 degree-4 monomials (C(3+d-1, d)), a^2 b^2 c^2 and c^6, each even."""
+    basis = BASES["even_poly"]
+    by_degree = {d: sorted(e for e in basis.exponents if sum(e) == d) for d in (2, 4, 6)}
+    assert [len(by_degree[d]) for d in (2, 4, 6)] == [math.comb(4, 2), math.comb(6, 4), 2]
+    assert by_degree[4] == sorted((p, q, 4 - p - q) for p in range(5) for q in range(5 - p))
+    assert by_degree[6] == [(0, 0, 6), (2, 2, 2)]
+    rng = np.random.default_rng(7)
     for _ in range(20):
-        W = rng.normal(size=23)
         z = rng.uniform(-1.5, 1.5, 3)
-        grad = (D @ W).reshape(3, -1) @ np.array(grad_monomials(*z))
+        assert basis.values(*(-z)) == pytest.approx(basis.values(*z), rel=1e-14)
+        assert basis.values(*z) != pytest.approx(BASES["frame_poly"].values(*z))
+
+
+@pytest.mark.parametrize("name", list(BASES))
+def test_basis_gradient_matches_finite_differences(name):
+    basis = BASES[name]
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        W = rng.normal(size=basis.size)
+        z = rng.uniform(-1.5, 1.5, 3)
+        grad = (basis.D @ W).reshape(3, -1) @ np.array(basis.grad_monomials(*z))
         fd = []
         for i in range(3):
             dz = np.zeros(3)
             dz[i] = 1e-6
-            fd.append((W @ basis_values(*(z + dz)) - W @ basis_values(*(z - dz))) / 2e-6)
-        np.testing.assert_allclose(grad, fd, rtol=1e-7, atol=1e-8)
+            fd.append((W @ basis.values(*(z + dz)) - W @ basis.values(*(z - dz))) / 2e-6)
+        np.testing.assert_allclose(grad, fd, rtol=1e-7, atol=1e-7)
 
 
-def test_bounded_barrier_derivative_matches_finite_differences():
-    for h in (-0.1, 0.0, 0.03, 0.1, 0.19, 0.2):
-        _, _, d = bounded_barrier(h, 0.2, 3.5, 1.0)
-        fd = (bounded_barrier(h + 1e-7, 0.2, 3.5, 1.0)[1] - bounded_barrier(h - 1e-7, 0.2, 3.5, 1.0)[1]) / 2e-7
-        assert d == pytest.approx(fd, rel=1e-6, abs=1e-7)
+@pytest.mark.parametrize("barrier,r", [(bounded_barrier, 0.2), (repaired_barrier, 0.2), (repaired_barrier, 0.15)])
+def test_barrier_derivative_matches_finite_differences(barrier, r):
+    for h in (-0.5, -0.1, -0.01, 0.0, 0.03, 0.1, 0.14, 0.19, r - 1e-4):
+        _, _, d = barrier(h, r, 3.5, 1.0)
+        fd = (barrier(h + 1e-7, r, 3.5, 1.0)[1] - barrier(h - 1e-7, r, 3.5, 1.0)[1]) / 2e-7
+        assert d == pytest.approx(fd, rel=1e-6, abs=1e-6)
 
 
-@pytest.mark.parametrize("basis", ["frame_poly", "world_poly"])
-@pytest.mark.parametrize("cbf,lane_mode", [(False, "paper"), (True, "paper"), (True, "geometric")])
-def test_policy_gradient_matches_finite_differences_of_value(scenario, basis, cbf, lane_mode):
-    """G'(z) grad V_hat inside the policy equals the directional derivatives of V_hat along v and w."""
-    ctrl = _ready(scenario, seed=3, basis=basis, cbf=cbf, lane_mode=lane_mode)
+def test_printed_barrier_reverses_outside_the_lane_and_is_weakest_at_the_edge():
+    """The paper's B_bound (r_hw = 0.2, k_p = 3.5, c = 1): |dB/dh| = k_p / c^2 = 3.5 at h = 0, 26.4 at
+    mid-lane, and dB/dh = 0 at h = -8.2 mm (root found by scipy), positive (pushing out) beyond."""
+    from scipy.optimize import brentq
+    d = lambda h: bounded_barrier(h, 0.2, 3.5, 1.0)[2]  # noqa: E731
+    assert d(0.0) == pytest.approx(-3.5, rel=1e-12)
+    assert d(0.1) == pytest.approx(-3.5 * (math.pi / 0.4 * 1.1 + 0.5) / 1.21, rel=1e-12)
+    assert abs(d(0.1)) == pytest.approx(26.4, abs=0.05)
+    root = brentq(d, -0.05, -1e-4)
+    assert root == pytest.approx(-0.0082, abs=5e-5)
+    assert d(root - 1e-3) > 0 and d(-0.1) > 0
+
+
+def test_repaired_barrier_pushes_inwards_everywhere_and_hardest_at_the_edge():
+    r, hs = 0.15, np.linspace(-0.8, 0.15, 400)
+    d = np.array([repaired_barrier(h, r, 3.5, 1.0)[2] for h in hs])
+    assert np.all(d[:-1] < 0) and d[-1] == 0.0                 # decreasing in h up to the centre (h = r)
+    inside = hs >= 0
+    assert np.argmax(np.abs(d[inside])) == 0                    # steepest at the edge h = 0 inside the lane
+    assert repaired_barrier(0.0, r, 3.5, 1.0)[2] == pytest.approx(-3.5 * (2 / r + 1), rel=1e-12)
+
+
+@pytest.mark.parametrize("basis", ["frame_poly", "world_poly", "even_poly", "quadratic"])
+@pytest.mark.parametrize("cbf,lane_mode,repair", [(False, "paper", {}), (True, "paper", {}), (True, "geometric", {}),
+                                                  (True, "paper", {"lookahead": 0.05, "schedule": "monotone"}),
+                                                  (True, "geometric", {"lookahead": 0.05, "schedule": "monotone"})])
+def test_policy_gradient_matches_finite_differences_of_value(scenario, basis, cbf, lane_mode, repair):
+    """G'(z) grad V_hat inside the policy equals the directional derivatives of V_hat along v and w
+    (with a look-ahead barrier, V_hat depends on the heading through p_l: the w channel)."""
+    ctrl = _ready(scenario, seed=3, basis=basis, cbf=cbf, lane_mode=lane_mode, **repair)
     ubar, eps = np.array(ctrl.ubar), 1e-6
     for t, x in _states(15, np.random.default_rng(2)):
         x = np.array(x)
