@@ -31,9 +31,10 @@ reverse sign 8.2 mm outside the lane (``bounded_barrier``). Two config fields re
   * lookahead = l > 0: h = r_hw - l - |e_lat(p_l)| at the look-ahead point p_l = p + l (cos th, sin th)
     (the cbf_qp barrier; with lane_mode = geometric, h >= 0 implies the robot is in the lane); then
     dh/dth = l n'(-sin th, cos th) (-sgn e_lat) and the barrier acts through w as well as v;
-  * schedule = "monotone": s(h) = (1 - h/r)^2 with r = r_hw - l (the largest h), and 1/(h + c) replaced
-    for h < 0 by its tangent line (1 - h/c)/c: B_bound is C^1, decreasing in h at any distance outside
-    the lane, and steepest at the edge (``repaired_barrier``).
+  * schedule = "held" (the printed s inside the lane, s = 1 outside) or "quadratic" (s = (1 - h/r)^2,
+    steepest at the edge), r = r_hw - l the largest h, with 1/(h + c) replaced for h < 0 by its tangent
+    line (1 - h/c)/c (``repaired_barrier``): B_bound is C^1 and decreasing in h at any distance outside
+    the lane (it keeps pushing inwards).
 """
 
 from __future__ import annotations
@@ -80,7 +81,12 @@ def bounded_barrier(h: float, r_hw: float, k_p: float, c: float) -> tuple[float,
     return s, k_p * s / den, k_p * (ds * den - s) / (den * den)
 
 
-def monotone_schedule(h: float, r: float) -> tuple[float, float]:
+def held_schedule(h: float, r_hw: float) -> tuple[float, float]:
+    """The printed s(h) inside the lane (h >= 0), held at s(0) = 1 outside it, and ds/dh [1/m] (C^1 at h = 0)."""
+    return schedule(h, r_hw) if h >= 0.0 else (1.0, 0.0)
+
+
+def quadratic_schedule(h: float, r: float) -> tuple[float, float]:
     """s(h) = (1 - h/r)^2 for h <= r (0 above) and ds/dh [1/m]: 1 at the lane edge, 0 at the centre (h = r)."""
     if h >= r:
         return 0.0, 0.0
@@ -88,10 +94,14 @@ def monotone_schedule(h: float, r: float) -> tuple[float, float]:
     return q * q, -2.0 * q / r
 
 
-def repaired_barrier(h: float, r: float, k_p: float, c: float) -> tuple[float, float, float]:
-    """(s(h), B_bound, dB_bound/dh [1/m]) with s = ``monotone_schedule`` and B_bound = k_p s(h) / (h + c)
-    for h >= 0, k_p s(h) (1 - h/c) / c for h < 0 (the tangent line of 1/(h + c) at 0): C^1 and decreasing in h."""
-    s, ds = monotone_schedule(h, r)
+SCHEDULES = {"cosine": schedule, "held": held_schedule, "quadratic": quadratic_schedule}
+
+
+def repaired_barrier(h: float, r: float, k_p: float, c: float, s_of_h=held_schedule) -> tuple[float, float, float]:
+    """(s(h), B_bound, dB_bound/dh [1/m]) with B_bound = k_p s(h) / (h + c) for h >= 0 and
+    k_p s(h) (1 - h/c) / c for h < 0 (the tangent line of 1/(h + c) at 0): C^1, and decreasing in h
+    everywhere for a non-increasing s (``held_schedule``, ``quadratic_schedule``)."""
+    s, ds = s_of_h(h, r)
     if h >= 0.0:
         inv, dinv = 1.0 / (h + c), -1.0 / ((h + c) * (h + c))
     else:
@@ -127,7 +137,8 @@ class EtADP(Controller):
           "geometric" (closest path point).
         lookahead: l [m] of the look-ahead barrier h = r_hw - l - |e_lat(p + l (cos th, sin th))|, 0 <= l < r_hw;
           0 = the paper's h_cbf (acts through v only).
-        schedule: s(h) of B and B_bound: "cosine" (Sec. IV-C) or "monotone" (see the module docstring).
+        schedule: s(h) of B and B_bound: "cosine" (Sec. IV-C as printed), "held" or "quadratic" (repaired, see
+          the module docstring).
         barrier_guard: "clamp" evaluates B = k_p s / h at max(h, h_min) [m] (the paper's x0 has h = 0,
           where B is infinite); "none" uses B as is (inf for h <= 0: the run ends diverged).
         event_rule: "eq36" (the paper's trigger) or "trigger" (the configured trigger, e.g. every_step
@@ -156,7 +167,7 @@ class EtADP(Controller):
         threshold_G: Literal["current", "event"] = "current"
         lane_mode: Literal["paper", "geometric"] = "paper"
         lookahead: float = 0.0
-        schedule: Literal["cosine", "monotone"] = "cosine"
+        schedule: Literal["cosine", "held", "quadratic"] = "cosine"
         barrier_guard: Literal["clamp", "none"] = "clamp"
         h_min: float = 0.01
         event_rule: Literal["eq36", "trigger"] = "eq36"
@@ -205,8 +216,9 @@ class EtADP(Controller):
         if cfg.lookahead >= self.r_hw:
             raise ConfigError("lookahead", cfg.lookahead, f"must be below the lane half-width r_hw = {self.r_hw} m")
         self._l, self._r_top = cfg.lookahead, self.r_hw - cfg.lookahead   # h in (-inf, r_top]
-        self._barrier_fn, self._schedule_fn = ((repaired_barrier, monotone_schedule) if cfg.schedule == "monotone"
-                                               else (bounded_barrier, schedule))
+        self._schedule_fn = SCHEDULES[cfg.schedule]
+        self._barrier_fn = (bounded_barrier if cfg.schedule == "cosine" else
+                            lambda h, r, k_p, c: repaired_barrier(h, r, k_p, c, self._schedule_fn))
         ref = problem.reference
         self._reference = ref
         self._dt = problem.dt

@@ -18,7 +18,7 @@ from lanebench.compare.simulate import simulate
 from lanebench.compare.suite import build_scenario, load_suite
 from lanebench.controllers.base import Problem
 from lanebench.controllers.adp_basis import BASES
-from lanebench.controllers.et_adp import EtADP, actuator_cost, bounded_barrier, repaired_barrier
+from lanebench.controllers.et_adp import EtADP, actuator_cost, bounded_barrier, quadratic_schedule, repaired_barrier
 
 basis_values = BASES["frame_poly"].values  # the 23 monomials of frame_poly and world_poly
 from lanebench.plants.errors import ConfigError
@@ -91,12 +91,17 @@ def test_basis_gradient_matches_finite_differences(name):
         np.testing.assert_allclose(grad, fd, rtol=1e-7, atol=1e-7)
 
 
-@pytest.mark.parametrize("barrier,r", [(bounded_barrier, 0.2), (repaired_barrier, 0.2), (repaired_barrier, 0.15)])
+@pytest.mark.parametrize("barrier,r", [
+    (bounded_barrier, 0.2), (repaired_barrier, 0.2), (repaired_barrier, 0.15),
+    (lambda h, r, k, c: repaired_barrier(h, r, k, c, quadratic_schedule), 0.15)])
 def test_barrier_derivative_matches_finite_differences(barrier, r):
-    for h in (-0.5, -0.1, -0.01, 0.0, 0.03, 0.1, 0.14, 0.19, r - 1e-4):
+    for h in (-0.5, -0.1, -0.01, -1e-4, 1e-4, 0.03, 0.1, 0.14, r - 1e-4):
         _, _, d = barrier(h, r, 3.5, 1.0)
         fd = (barrier(h + 1e-7, r, 3.5, 1.0)[1] - barrier(h - 1e-7, r, 3.5, 1.0)[1]) / 2e-7
         assert d == pytest.approx(fd, rel=1e-6, abs=1e-6)
+    # C^1 at the lane edge: value and slope continuous across h = 0
+    lo, hi = barrier(-1e-12, r, 3.5, 1.0), barrier(0.0, r, 3.5, 1.0)
+    assert lo[1] == pytest.approx(hi[1], rel=1e-9) and lo[2] == pytest.approx(hi[2], rel=1e-9)
 
 
 def test_printed_barrier_reverses_outside_the_lane_and_is_weakest_at_the_edge():
@@ -112,19 +117,24 @@ def test_printed_barrier_reverses_outside_the_lane_and_is_weakest_at_the_edge():
     assert d(root - 1e-3) > 0 and d(-0.1) > 0
 
 
-def test_repaired_barrier_pushes_inwards_everywhere_and_hardest_at_the_edge():
+def test_repaired_barriers_push_inwards_at_any_distance_outside_the_lane():
     r, hs = 0.15, np.linspace(-0.8, 0.15, 400)
-    d = np.array([repaired_barrier(h, r, 3.5, 1.0)[2] for h in hs])
-    assert np.all(d[:-1] < 0) and d[-1] == 0.0                 # decreasing in h up to the centre (h = r)
+    held = np.array([repaired_barrier(h, r, 3.5, 1.0)[2] for h in hs])
+    quad = np.array([repaired_barrier(h, r, 3.5, 1.0, quadratic_schedule)[2] for h in hs])
+    for d in (held, quad):
+        assert np.all(d[:-1] < 0) and d[-1] == pytest.approx(0.0, abs=1e-12)   # decreasing up to the centre h = r
+    np.testing.assert_allclose(held[hs < 0], -3.5, rtol=1e-12)            # s = 1, slope of the tangent line: -k_p / c^2
     inside = hs >= 0
-    assert np.argmax(np.abs(d[inside])) == 0                    # steepest at the edge h = 0 inside the lane
-    assert repaired_barrier(0.0, r, 3.5, 1.0)[2] == pytest.approx(-3.5 * (2 / r + 1), rel=1e-12)
+    assert np.argmax(np.abs(quad[inside])) == 0                           # quadratic: steepest at the edge
+    assert quad[inside][0] == pytest.approx(-3.5 * (2 / r + 1), rel=1e-2)
+    np.testing.assert_allclose([repaired_barrier(h, r, 3.5, 1.0)[1] for h in hs[inside]],
+                               [bounded_barrier(h, r, 3.5, 1.0)[1] for h in hs[inside]], rtol=1e-14)  # printed inside
 
 
 @pytest.mark.parametrize("basis", ["frame_poly", "world_poly", "even_poly", "quadratic"])
 @pytest.mark.parametrize("cbf,lane_mode,repair", [(False, "paper", {}), (True, "paper", {}), (True, "geometric", {}),
-                                                  (True, "paper", {"lookahead": 0.05, "schedule": "monotone"}),
-                                                  (True, "geometric", {"lookahead": 0.05, "schedule": "monotone"})])
+                                                  (True, "paper", {"lookahead": 0.05, "schedule": "held"}),
+                                                  (True, "geometric", {"lookahead": 0.05, "schedule": "quadratic"})])
 def test_policy_gradient_matches_finite_differences_of_value(scenario, basis, cbf, lane_mode, repair):
     """G'(z) grad V_hat inside the policy equals the directional derivatives of V_hat along v and w
     (with a look-ahead barrier, V_hat depends on the heading through p_l: the w channel)."""
