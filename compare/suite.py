@@ -163,7 +163,7 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     _check_keys("scenario_defaults.", defaults, [k for k in SCENARIO_KEYS if k != "id"])
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
-    rows = _unique_rows(data, "controllers", _controller)
+    rows = _unique_rows(data, "controllers", _controller, expand=_controller_sweep)
     return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
                  tuple(cases for _, (_, cases) in resolved), suite_seed)
 
@@ -289,7 +289,8 @@ def _seeds(value) -> tuple[int, ...]:
     _fail("", "seeds", value, "must be a count n (seeds 0..n-1) or a non-empty list of non-negative integers")
 
 
-def _unique_rows(data: dict, key: str, resolve) -> list[tuple[str, dict]]:
+def _unique_rows(data: dict, key: str, resolve, expand=None) -> list[tuple[str, dict]]:
+    """(id, resolved spec) per row, in file order; ``expand(where, row)`` turns one row into several."""
     rows = data.get(key)
     if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
         _fail("", key, rows, f"needs at least one [[{key}]] table")
@@ -299,11 +300,48 @@ def _unique_rows(data: dict, key: str, resolve) -> list[tuple[str, dict]]:
         where = f"{key}[{i}]."
         if not isinstance(rid, str) or not rid:
             _fail(where, "id", rid, "must be a non-empty string")
-        if rid in seen:
-            _fail(where, "id", rid, "is used twice")
-        seen.add(rid)
-        out.append((rid, resolve(f'{key}[{i}] (id "{rid}").', row)))
+        for sub in (expand(f'{key}[{i}] (id "{rid}").', row) if expand else [row]):
+            if sub["id"] in seen:
+                _fail(where, "id", sub["id"], "is used twice")
+            seen.add(sub["id"])
+            out.append((sub["id"], resolve(f'{key}[{i}] (id "{sub["id"]}").', sub)))
     return out
+
+
+def _label(value) -> str:
+    """A swept value as it appears in a row id: repr of numbers, true/false, strings as is, JSON otherwise."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float, str)):
+        return value if isinstance(value, str) else repr(value)
+    return json.dumps(value, separators=(",", ":"))
+
+
+def _controller_sweep(where: str, row: dict) -> list[dict]:
+    """A ``[[controllers]]`` row with ``sweep = { field = [values], ... }``: one row per point of the grid
+    (Cartesian product, fields in the order written), id ``ID[field=value,field=value]``, the row's other
+    fields shared. A row without ``sweep`` is itself."""
+    if "sweep" not in row:
+        return [row]
+    sweep = row["sweep"]
+    if not isinstance(sweep, dict) or not sweep:
+        _fail(where, "sweep", sweep, "must be a non-empty table of config fields, each a list of values")
+    for field, values in sweep.items():
+        if field in ("id", "kind", "sweep"):
+            _fail(where + "sweep.", field, values, "cannot be swept (sweep config fields)")
+        if field in row:
+            _fail(where + "sweep.", field, values, "is also set on the row: set it in one place")
+        if not isinstance(values, list) or not values:
+            _fail(where + "sweep.", field, values, "must be a non-empty list of values")
+        labels = [_label(v) for v in values]
+        if len(set(labels)) != len(labels):
+            _fail(where + "sweep.", field, values, "has repeated values")
+    base = {k: v for k, v in row.items() if k != "sweep"}
+    grid = [()]
+    for field, values in sweep.items():
+        grid = [g + ((field, v),) for g in grid for v in values]
+    return [{**base, **dict(point), "id": f"{row['id']}[{','.join(f'{f}={_label(v)}' for f, v in point)}]"}
+            for point in grid]
 
 
 def _scenario(row: dict, where: str) -> dict:
