@@ -240,6 +240,7 @@ class EtADP(Controller):
         self._drift_time = problem.horizon - 5.0
         W0 = (np.array(cfg.initial_weights, dtype=float) if cfg.initial_weights is not None
               else self.rng.uniform(0.0, 1.0, basis.size))
+        self._W0 = W0.copy()
         self.W = W0                        # W(t_k^+), numpy (l_N,)
         self.Wdot = np.zeros_like(W0)      # flow rate of eq. 35 over the current interval
         # rows 0-2: coefficients of d(W(t_k^+)'Phi)/d(a, b, c) over the basis's gradient monomials; rows 3-5: their flow rate
@@ -507,5 +508,6 @@ class EtADP(Controller):
             W = self.weights()
         drift = float(np.linalg.norm(W - self._W_drift)) if self._W_drift is not None else math.nan
         return {"events": self._k, "weight_norm": float(np.linalg.norm(W)), "weight_drift_5s": drift,
+                "weight_change": float(np.linalg.norm(W - self._W0)),
                 "guard_barrier_steps": self.guard_barrier, "guard_nonfinite": self.guard_nonfinite,
-                "last_delta": self.last_delta}
+                "last_delta": self.last_delta, **{f"W[{i}]": float(w) for i, w in enumerate(W)}}
