@@ -34,12 +34,12 @@ TIMING_METRICS = frozenset({"compute_p50_ms", "compute_p95_ms", "compute_max_ms"
 
 
 def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES,
-                 seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
-    """Percentile-bootstrap confidence interval of the mean of ``values``.
+                 seed: int = BOOTSTRAP_SEED, statistic=np.mean) -> tuple[float, float]:
+    """Percentile-bootstrap confidence interval of ``statistic`` (default the mean; e.g. np.median) of ``values``.
 
     ``resamples`` resamples of size n drawn with replacement by numpy's default generator seeded
-    with ``seed``; the interval is the (1 - c)/2 and (1 + c)/2 percentiles of the resampled means.
-    NaN for an empty sample and for one with a non-finite value (its mean is inf or NaN: no interval).
+    with ``seed``; the interval is the (1 - c)/2 and (1 + c)/2 percentiles of the resampled statistics
+    (``statistic(sample, axis=1)``). NaN for an empty sample and for one with a non-finite value.
     """
     x = np.asarray(values, dtype=float)
     if x.size == 0 or not np.isfinite(x).all():
@@ -51,7 +51,7 @@ def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTST
     block = max(1, 2_000_000 // x.size)  # bound the index matrix to ~16 MB
     for lo in range(0, resamples, block):
         n = min(block, resamples - lo)
-        means[lo:lo + n] = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
+        means[lo:lo + n] = statistic(x[rng.integers(0, x.size, (n, x.size))], axis=1)
     alpha = 1.0 - confidence
     lo, hi = np.percentile(means, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     return float(lo), float(hi)
@@ -72,6 +72,18 @@ def wilson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float
     lo = 0.0 if k == 0 else (centre - half) / den  # exact 0 and 1 at the ends (no rounding residue)
     hi = 1.0 if k == n else (centre + half) / den
     return lo, hi
+
+
+def mcnemar_exact(a, b) -> tuple[int, int, float]:
+    """Exact McNemar test of paired binary outcomes a, b (e.g. lane left per seed under two rows):
+    (n_ab, n_ba, two-sided p), n_ab = pairs with a true and b false; p = scipy's exact binomial test of
+    n_ab successes in n_ab + n_ba trials at 1/2 (1 when there is no discordant pair)."""
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if a.shape != b.shape:
+        raise LanebenchError(f"McNemar: {a.size} and {b.size} outcomes are not paired")
+    n_ab, n_ba = int((a & ~b).sum()), int((~a & b).sum())
+    p = float(sps.binomtest(n_ab, n_ab + n_ba, 0.5).pvalue) if n_ab + n_ba else 1.0
+    return n_ab, n_ba, p
 
 
 def rank_biserial(d) -> float:

@@ -9,6 +9,7 @@ from scipy import stats as sps
 
 from lanebench.compare import stats
 from lanebench.compare.tables import render
+from lanebench.plants.errors import LanebenchError
 
 
 def test_bootstrap_matches_scipy_percentile_bootstrap():
@@ -22,6 +23,29 @@ def test_bootstrap_matches_scipy_percentile_bootstrap():
     assert lo < x.mean() < hi
     assert stats.bootstrap_ci(x, seed=3) == stats.bootstrap_ci(x, seed=3)  # seeded
     assert stats.bootstrap_ci(x, seed=3) != stats.bootstrap_ci(x, seed=4)
+
+
+def test_bootstrap_of_the_median_matches_scipy():
+    x = np.random.default_rng(2).exponential(2.0, 51)
+    lo, hi = stats.bootstrap_ci(x, resamples=20000, seed=3, statistic=np.median)
+    ref = sps.bootstrap((x,), np.median, n_resamples=20000, method="percentile", confidence_level=0.95,
+                        random_state=np.random.default_rng(4)).confidence_interval
+    assert lo == pytest.approx(ref.low, abs=0.05 * x.std())
+    assert hi == pytest.approx(ref.high, abs=0.05 * x.std())
+    # the percentiles of resampled medians are order statistics of the sample itself (n odd)
+    assert lo in x and hi in x and lo < np.median(x) < hi
+
+
+def test_mcnemar_exact_hand_checked():
+    # 2 pairs (True, False), 7 pairs (False, True), 11 concordant: p = 2 P(X <= 2), X ~ Bin(9, 1/2)
+    a = [True] * 2 + [False] * 7 + [True] * 5 + [False] * 6
+    b = [False] * 2 + [True] * 7 + [True] * 5 + [False] * 6
+    n_ab, n_ba, p = stats.mcnemar_exact(a, b)
+    assert (n_ab, n_ba) == (2, 7)
+    assert p == pytest.approx(2 * sum(math.comb(9, k) for k in range(3)) / 2 ** 9, rel=1e-12)
+    assert stats.mcnemar_exact(a, a) == (0, 0, 1.0)
+    with pytest.raises(LanebenchError, match="not paired"):
+        stats.mcnemar_exact([True], [True, False])
 
 
 def test_bootstrap_degenerate_samples():
