@@ -4,33 +4,23 @@ import pytest
 
 from lanebench import controllers
 from lanebench.compare.suite import SuiteError, load_suite
+from suite_text import suite_toml
 
-HEAD = """name = "cs"
-seeds = 2
-[scenario_defaults]
-horizon = 0.5
-dt = 0.001
-limits = { v_max = 6.04, w_max = 6.04 }
+SCENARIO = """
 [[scenarios]]
 id = "ellipse"
 reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
 lane_half_width = 0.2
 x0 = [1.1, 0.2, 0.0]
-[[controllers]]
-id = "lqr"
-kind = "lqr"
 """
+HEAD = suite_toml("cs", SCENARIO, seeds=2)  # rows lqr, lqr_20hz
 SWEPT = """[[controllers]]
 id = "adp"
 kind = "et_adp"
 probing = "none"
 sweep = { gamma = [0.00025, 0.004], basis = ["frame_poly", "even_poly"], cbf = [false] }
 """
-TAIL = """[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = { kind = "periodic", rate_hz = 20 }
-"""
+TAIL = ""
 GRID = [(0.00025, "frame_poly"), (0.00025, "even_poly"), (0.004, "frame_poly"), (0.004, "even_poly")]
 
 
@@ -43,8 +33,8 @@ def _load(tmp_path, text, name="s.toml"):
 def test_sweep_expands_into_one_row_per_grid_point(tmp_path):
     suite = _load(tmp_path, HEAD + SWEPT + TAIL)
     ids = [cid for cid, _ in suite.controllers]
-    assert ids == ["lqr"] + [f"adp[gamma={g},basis={b},cbf=false]" for g, b in GRID] + ["lqr_20hz"]
-    for (cid, spec), (g, b) in zip(suite.controllers[1:5], GRID):
+    assert ids == ["lqr", "lqr_20hz"] + [f"adp[gamma={g},basis={b},cbf=false]" for g, b in GRID]
+    for (cid, spec), (g, b) in zip(suite.controllers[2:], GRID):
         assert spec == controllers.make("et_adp", probing="none", gamma=g, basis=b, cbf=False).resolved()
     assert len(suite.runs()) == 6 * 2
 
@@ -79,14 +69,14 @@ def test_bad_sweeps_name_file_row_field_and_value(tmp_path, sweep, field, messag
     with pytest.raises(SuiteError) as info:
         _load(tmp_path, HEAD + row)
     text = str(info.value)
-    assert "s.toml" in text and "controllers[1]" in text and field in text and message in text, text
+    assert "s.toml" in text and "controllers[2]" in text and field in text and message in text, text
 
 
 def test_sweep_ids_must_not_collide(tmp_path):
     row = '[[controllers]]\nid = "lqr[rate=1]"\nkind = "lqr"\n[[controllers]]\nid = "lqr"\nkind = "lqr"\nsweep = { knots = [8] }\n'
     text = HEAD.replace('id = "lqr"\nkind = "lqr"\n', 'id = "x"\nkind = "lqr"\n')
     suite = _load(tmp_path, text + row)
-    assert [c for c, _ in suite.controllers] == ["x", "lqr[rate=1]", "lqr[knots=8]"]
+    assert [c for c, _ in suite.controllers] == ["x", "lqr_20hz", "lqr[rate=1]", "lqr[knots=8]"]
     dup = '[[controllers]]\nid = "lqr[knots=8]"\nkind = "lqr"\n'
     with pytest.raises(SuiteError, match="used twice"):
         _load(tmp_path, text + row + dup)
