@@ -125,7 +125,8 @@ def med_iqr(g: pd.DataFrame, col: str) -> str:
     x = values(g, col)
     if not x.size:
         return "–"
-    q1, q2, q3 = np.percentile(x, [25, 50, 75])
+    # with an inf in the sample (a diverged run) interpolation gives nan: take the nearest order statistics
+    q1, q2, q3 = np.percentile(x, [25, 50, 75], method="linear" if np.isfinite(x).all() else "nearest")
     return f"{_num(q2)} [{_num(q1)}–{_num(q3)}]"
 
 
@@ -273,8 +274,10 @@ def horizon_rows(out: Path, data: dict[str, pd.DataFrame]) -> list[tuple[str, st
 
 
 def horizon_table(out: Path, data: dict[str, pd.DataFrame]) -> tuple[str, dict]:
-    rows, facts = [], {}
+    rows, facts, base = [], {}, {}
     for lab, cid, part, g in horizon_rows(out, data):
+        base.setdefault(lab, g)
+        cmp = paired(base[lab], g) if base[lab] is not g else ("(base)", "(base)")
         rms_tail = tail_rms(out, part, g)
         drift, change = values(g, "diag_weight_drift_5s"), values(g, "diag_weight_change")
         facts[(lab, cid)] = dict(rms_tail=float(np.median(rms_tail)), drift=float(np.median(drift)),
@@ -282,10 +285,11 @@ def horizon_table(out: Path, data: dict[str, pd.DataFrame]) -> tuple[str, dict]:
                                  spread=weight_spread(g), first=median(g[g.violated.astype(bool)], "first_violation"))
         rows.append([lab, f"`{cid}`", f"{len(g)}", left_rate(g), _num(facts[(lab, cid)]["first"]),
                      med_iqr(g, "diag_events"), _num(float(np.median(change))), _num(float(np.median(drift))),
-                     _num(facts[(lab, cid)]["spread"]), _num(float(np.median(rms_tail))), med_iqr(g, "final_pos")])
+                     _num(facts[(lab, cid)]["spread"]), _num(float(np.median(rms_tail))), med_iqr(g, "final_pos")]
+                    + list(cmp))
     return table(["horizon", "row", "seeds", "left the lane (Wilson 95 %)", "first exit [s]: median",
                   "events: median [IQR]", "abs(W(T) - W(0)): median", "abs(W(T) - W(T - 5 s)): median",
-                  "spread of W(T) across seeds", "RMS pos. last 5 s [m]: median", "final pos. error [m]: median [IQR]"],
+                  "spread of W(T) across seeds", "RMS pos. last 5 s [m]: median", "final pos. error [m]: median [IQR]"] + PAIRED_HEADER,
                  rows), facts
 
 
@@ -411,25 +415,36 @@ h >= 0 implies the robot is in the lane) and holds s = 1 outside the lane, with 
 1/(h + c), so B_bound keeps decreasing in h at any distance outside. It leaves the lane in {left(rep)}/{n}
 seeds of the paper scenario (target: at most 5 %) with a median of {median(rep, 'diag_events'):.0f} events,
 {rep_share:.0f} % of the {periodic} periodic updates (target: at most 40 %), and in
-{left(rob_rep)}/{len(rob_rep)} ({rob_rate:.0f} %) of the robustness draws (target: at most 10 %). Its
-median RMS position error is {median(rep, 'rms_pos'):.2f} m against {median(s2, 'rms_pos'):.2f} m for
-`et_adp_cbf`.
+{left(rob_rep)}/{len(rob_rep)} ({rob_rate:.0f} %) of the robustness draws (target: at most 10 %; `et_adp_cbf`:
+{left(rows_of(rob, 'et_adp_cbf'))}/{len(rows_of(rob, 'et_adp_cbf'))}). In the robustness suite, with its measurement
+noise, eq. 36 fires at {100 * median(rob_rep, 'diag_events') / periodic:.0f} % of the steps (median;
+`et_adp_cbf`: {100 * median(rows_of(rob, 'et_adp_cbf'), 'diag_events') / periodic:.0f} %): the update target is
+met only without noise. Its median RMS position error is {median(rep, 'rms_pos'):.2f} m against
+{median(s2, 'rms_pos'):.2f} m for `et_adp_cbf` (paper scenario) and {median(rob_rep, 'rms_pos'):.2f} m in the
+robustness draws. With the even basis (`repaired[basis=even_poly]`, factor table; a combination looked at
+after the row was fixed, not run on the robustness suite) the lane is left in
+{left(rows_of(f, 'repaired[basis=even_poly]'))}/{len(rows_of(f, 'repaired[basis=even_poly]'))} seeds.
 
 **Does the critic learn?** With learning off (alpha_1 = alpha_2 = 0) the 20 s runs leave the lane in
 {left(lo)}/{len(lo)} seeds against {left(s2)}/{n} (McNemar in the factor table) with a median of
 {median(lo, 'diag_events'):.0f} events against {median(s2, 'diag_events'):.0f}: over 20 s the closed loop is set by the
 random initial weights and the analytic barrier term."""
     if h200:
-        on, off = hz[("200s", "et_adp_cbf")], hz[("200s", "learning_off")]
-        on20 = hz[("20 s", "et_adp_cbf")]
-        text += f""" Over 200 s ({on['n']} seeds) the weights move by a median of {on['change']:.3g}
-(abs(W(T) - W(0)); the U[0, 1] start has norm about 2.8) and still by {on['drift']:.3g} over the last 5 s
-(at 20 s: {on20['drift']:.3g}); the final weights of different seeds stay {on['spread']:.3g} apart
-(median distance from their mean; U[0, 1] draws: about 1.4), so they do not converge to one set of
-"optimal" weights. The lane is left in {on['left']}/{on['n']} seeds with learning and {off['left']}/{off['n']}
-without; the median RMS position error over the last 5 s is {on['rms_tail']:.3g} m with learning and
-{off['rms_tail']:.3g} m without. Fig. 3's "the tracking error converging toward zero" and the weights
-"converging toward their optimal values" are checked against these numbers in the horizon table."""
+        on, off, on20 = hz[("200s", "et_adp_cbf")], hz[("200s", "learning_off")], hz[("20 s", "et_adp_cbf")]
+        random_spread = math.sqrt(23 / 12)  # E|W - mean| for independent U[0, 1]^23 draws, about sqrt(l_N / 12)
+        settle = ("the weights settle where the seed puts them instead of converging to one set of optimal weights"
+                  if on["spread"] > 0.5 * random_spread else "consistent with convergence to one set of weights")
+        tail = "smaller" if on["rms_tail"] < off["rms_tail"] else "not smaller"
+        text += f""" Over 200 s ({on['n']} seeds, paired with the 20 s runs of the same seeds) the weights move by a
+median of {on['change']:.3g} in all (abs(W(T) - W(0)); a U[0, 1] start has norm about {math.sqrt(23 / 3):.1f}) and by
+{on['drift']:.2g} over the last 5 s (20 s runs: {on20['drift']:.2g}): they stop moving soon after the probing ends
+at 10 s. The final weights of different seeds lie a median {on['spread']:.3g} from their mean ({on20['spread']:.3g} at
+20 s; independent U[0, 1] draws: about {random_spread:.2f}): {settle}. The lane is left in {on['left']}/{on['n']}
+seeds with learning and {off['left']}/{off['n']} without, at a median first exit of {on20['first']:.2g} s (20 s
+runs): the exits happen in the initial transient, which a longer horizon cannot undo. Fig. 3's tracking error
+"converging toward zero": the median RMS position error over the last 5 s is {on['rms_tail']:.2g} m at 200 s
+with learning and {off['rms_tail']:.2g} m without ({tail} with learning; 20 s: {on20['rms_tail']:.2g} m); the
+horizon table gives the final errors, whose upper quartile shows the seeds that have left the lane."""
     return text
 
 
@@ -520,7 +535,7 @@ alpha_1 and alpha_2 at /4 and x4, both zero = learning off.
 ## Horizon: does the critic learn?
 
 Suite `paper-horizon` (100 s and 200 s, seeds 0-{int(data['horizon'].seed.max())}) beside the 20 s runs of the same
-seeds. "Spread of W(T)" is the median distance of the seeds' final weights from their mean: it would shrink
+seeds; learning_off is paired with et_adp_cbf of the same horizon. "Spread of W(T)" is the median distance of the seeds' final weights from their mean: it would shrink
 towards 0 if every seed converged to the same weights.
 
 {htable}
