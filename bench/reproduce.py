@@ -34,8 +34,8 @@ from lanebench.compare import stats
 from lanebench.compare.cli import main as lanebench
 from lanebench.compare.runner import run_suite
 from lanebench.compare.store import load_trace, read_runs
-from lanebench.compare.suite import build_scenario, load_suite
-from lanebench.controllers.et_adp import bounded_barrier, schedule
+from lanebench.compare.suite import load_suite
+from lanebench.plants import Scenario, cost
 
 SEEDS = 50
 PAPER_ROWS = ("et_adp", "et_adp_cbf", "adp_periodic", "et_adp_repaired")
@@ -329,18 +329,18 @@ def barrier_facts() -> dict[str, float]:
     """The printed B_bound (r_hw = 0.2 m, k_p = 3.5, c = 1): slope at the edge and mid-lane, and the h < 0
     where its slope changes sign (beyond it the gradient pushes outwards)."""
     cfg = controllers.get("et_adp").Config()
-    d = lambda h: bounded_barrier(h, 0.2, cfg.k_p, cfg.c)[2]  # noqa: E731
+    d = lambda h: cost.bounded_barrier(h, 0.2, cfg.k_p, cfg.c)[2]  # noqa: E731
     return {"edge": d(0.0), "mid": d(0.1), "reversal_mm": 1e3 * brentq(d, -0.1, -1e-6)}
 
 
 def initial_barrier() -> tuple[float, float]:
     """h_cbf (paper mode) and B = k_p s / h at the paper's x0, as the controller evaluates them."""
     from lanebench.controllers.base import Problem
-    scenario = build_scenario(load_suite("paper").scenarios[0][1])
+    scenario = Scenario.from_spec(load_suite("paper").scenarios[0][1])
     ctrl = controllers.make("et_adp")
     ctrl.reset(Problem.from_scenario(scenario), seed=0)
     h = ctrl._observe(0.0, tuple(scenario.x0))[12]
-    return h, ctrl.config.k_p * schedule(h, scenario.lane_half_width)[0] / h
+    return h, ctrl.config.k_p * cost.schedule(h, scenario.lane_half_width)[0] / h
 
 
 def where(g: pd.DataFrame, value: float) -> str:
@@ -354,7 +354,7 @@ def where(g: pd.DataFrame, value: float) -> str:
 
 def drift_ms(q: float = 50) -> float:
     """Time [ms] for the feedforward u_ss(t) alone to drift by gamma from u_ss(t_k): percentile q over a period."""
-    scenario = build_scenario(load_suite("paper").scenarios[0][1])
+    scenario = Scenario.from_spec(load_suite("paper").scenarios[0][1])
     gamma = controllers.get("et_adp").Config().gamma
     t = np.arange(0.0, scenario.reference.period, scenario.dt)
     rate = np.linalg.norm(np.gradient(scenario.reference.feedforwards(t), scenario.dt, axis=0), axis=1)
@@ -503,7 +503,7 @@ hand: rerun the command. Raw runs: `{out}/<part>` for the parts {', '.join(f'`{p
 
 Setting: the paper's Sec. V and Table I (ellipse r1 = 1.3 m, r2 = 1 m, omega = 0.8 rad/s, r_hw = 0.2 m,
 x0 = (1.1, 0.2, 0), 20 s at dt = 1 ms, alpha_1 = 0.004, alpha_2 = 0.08, alpha = 5, gamma = 0.001,
-ubar = (5, 5), Q = I, R = I, l_N = 23, k_p = 3.5, c = 1, weights U[0, 1] from the run's seed, probing for
+ubar = (5, 5), Q = I, R = I, l_N = 23, k_p = {cost.K_P:g}, c = {cost.C:g}, weights U[0, 1] from the run's seed, probing for
 10 s). Choices the paper leaves open are the defaults of `et_adp` (see its docstring and the README).
 "Events" are eq. 36 firings (the `events` diagnostic; equal to the actuator updates for these rows).
 Seeds 0-{SEEDS - 1} unless a table says otherwise; every row of a table runs the same seeds, so rows are

@@ -19,11 +19,14 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Iterable
 
+import lanebench
 from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import finished_ids, provenance, read_runs, write_run, write_summary
-from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_scenario
+from lanebench.compare.store import (finished_ids, forget, provenance, read_runs, remove_stale_temporaries, write_run,
+                                     write_summary)
+from lanebench.compare.suite import RunSpec, Suite, SuiteError
+from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
 
 
@@ -36,7 +39,7 @@ def run_one(spec: RunSpec) -> tuple[dict, object]:
               "controller_id": spec.controller_id, "seed": spec.seed, "case": spec.case,
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
-    scenario = build_scenario(spec.scenario)
+    scenario = Scenario.from_spec(spec.scenario)
     params = {k: v for k, v in spec.controller.items() if k != "kind"}
     trace = None
     try:
@@ -58,7 +61,6 @@ def execute(spec: RunSpec, out: Path | None = None) -> dict:
     return record
 
 
-SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 DASK_CONNECT_TIMEOUT = "10s"  # to reach a remote scheduler
 DASK_INSTALL_HINT = 'dask is not installed: pip install "lanebench[dask]" (or pip install "dask[distributed]")'
 
@@ -73,8 +75,8 @@ def _single_threaded_children():
 
     Set in this process's environment while workers start, since BLAS reads it at import.
     """
-    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-    os.environ.update(SINGLE_THREAD_ENV)
+    saved = {k: os.environ.get(k) for k in lanebench.SINGLE_THREAD_ENV}
+    os.environ.update(lanebench.SINGLE_THREAD_ENV)
     try:
         yield
     finally:
@@ -102,19 +104,6 @@ def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
     return [r for r in runs if {r.controller_id, r.scenario_id, r.run_id} & wanted]
 
 
-def _remove_stale_temporaries(out: Path) -> None:
-    """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
-    for folder in (out / "runs", out / "traces"):
-        for tmp in folder.glob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
-
-
-def _forget(out: Path, run_ids: Iterable[str]) -> None:
-    for rid in run_ids:
-        (out / "runs" / f"{rid}.json").unlink(missing_ok=True)
-        (out / "traces" / f"{rid}.npz").unlink(missing_ok=True)
-
-
 def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterable[str] | None = None,
               fresh: bool = False, progress: Callable[[int, int], None] | None = None,
               dask: str | None = None) -> list[dict]:
@@ -132,10 +121,10 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _remove_stale_temporaries(out)
+    remove_stale_temporaries(out)
     runs = select(suite.runs(), only)
     if fresh:
-        _forget(out, (r.run_id for r in runs))
+        forget(out, (r.run_id for r in runs))
     done = finished_ids(out)
     todo = [r for r in runs if r.run_id not in done]
     total, count = len(runs), len(runs) - len(todo)
@@ -152,7 +141,6 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     if dask is not None:
         _run_dask(todo, out, dask, jobs, finished)
     elif todo and workers == 1:
-        import lanebench
         if not lanebench.BLAS_SINGLE_THREADED:
             warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
                           "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
@@ -174,7 +162,6 @@ def _pool_context():
     with every solver module already imported (spawned ones re-import python-control, casadi and osqp,
     about 2 s each). Spawned otherwise: forking a threaded process can deadlock, and spawned workers
     get one BLAS thread from the environment."""
-    import lanebench
     if ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
             and lanebench.BLAS_SINGLE_THREADED):  # forked workers inherit the parent's BLAS threads
         return multiprocessing.get_context("fork")

@@ -22,16 +22,39 @@ import sys
 import warnings
 from importlib import metadata
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
-SUMMARY_COLUMNS = (
-    "run_id", "suite", "scenario", "controller", "seed", "status", "violated", "time_outside",
-    "max_excursion", "min_margin", "first_violation", "rms_pos", "rms_heading", "final_pos", "J_quad",
-    "J_paper", "updates", "reduction_pct", "min_interevent", "median_interevent", "compute_p50_ms",
-    "compute_p95_ms", "compute_max_ms", "due_us", "compute_total_s", "saturated_frac", "max_abs_v",
-    "max_abs_w",
-)
+from lanebench.compare.metrics import SUMMARY_METRICS
+
+ID_COLUMNS = ("run_id", "suite", "scenario", "controller", "seed", "status")
+SUMMARY_COLUMNS = ID_COLUMNS + SUMMARY_METRICS  # then one column per metric of compare.metrics.METRICS
+
+
+def runs_dir(out: Path) -> Path:
+    """DIR/runs: one JSON record per finished run."""
+    return Path(out) / "runs"
+
+
+def traces_dir(out: Path) -> Path:
+    """DIR/traces: one NPZ of arrays per run."""
+    return Path(out) / "traces"
+
+
+def run_path(out: Path, run_id: str) -> Path:
+    """DIR/runs/<run_id>.json: the record that marks a run finished."""
+    return runs_dir(out) / f"{run_id}.json"
+
+
+def trace_path(out: Path, run_id: str) -> Path:
+    """DIR/traces/<run_id>.npz: the run's arrays."""
+    return traces_dir(out) / f"{run_id}.npz"
+
+
+def summary_path(out: Path) -> Path:
+    """DIR/summary.csv."""
+    return Path(out) / "summary.csv"
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -65,15 +88,15 @@ def write_run(out: Path, record: dict, trace=None) -> None:
         buf = io.BytesIO()
         np.savez_compressed(buf, t=trace.t, x=trace.x, x_ref=trace.x_ref, u=trace.u, u_cmd=trace.u_cmd,
                             updated=trace.updated)
-        atomic_write(out / "traces" / f"{run_id}.npz", buf.getvalue())
+        atomic_write(trace_path(out, run_id), buf.getvalue())
     text = json.dumps(_json_safe(record), indent=1, sort_keys=True, allow_nan=False)
-    atomic_write(out / "runs" / f"{run_id}.json", text.encode())
+    atomic_write(run_path(out, run_id), text.encode())
 
 
 def read_runs(out: Path) -> list[dict]:
     """Every readable run record in DIR/runs; unreadable ones are skipped with a warning."""
     records = []
-    for path in sorted((Path(out) / "runs").glob("*.json")):
+    for path in sorted(runs_dir(out).glob("*.json")):
         try:
             records.append(json.loads(path.read_text()))
         except (OSError, json.JSONDecodeError) as exc:
@@ -90,7 +113,7 @@ def summary_row(record: dict) -> dict:
     m = record.get("metrics", {})
     row = {"run_id": record["run_id"], "suite": record["suite"], "scenario": record["scenario_id"],
            "controller": record["controller_id"], "seed": record["seed"], "status": record["status"]}
-    for col in SUMMARY_COLUMNS[6:]:
+    for col in SUMMARY_METRICS:
         row[col] = m.get(col, "")
     return row
 
@@ -102,14 +125,34 @@ def write_summary(out: Path, records: list[dict]) -> Path:
     writer.writeheader()
     for record in records:
         writer.writerow(summary_row(record))
-    path = Path(out) / "summary.csv"
+    path = summary_path(out)
     atomic_write(path, buf.getvalue().encode())
     return path
 
 
 def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:
-    with np.load(Path(out) / "traces" / f"{run_id}.npz") as data:
+    """The arrays of one stored run (see ``write_run``)."""
+    with np.load(trace_path(out, run_id)) as data:
         return {k: data[k] for k in data.files}
+
+
+def run_ids(out: Path) -> list[str]:
+    """The ids of the run records in DIR, sorted."""
+    return sorted(p.stem for p in runs_dir(out).glob("*.json"))
+
+
+def remove_stale_temporaries(out: Path) -> None:
+    """Delete the ``.*.tmp`` files a killed sweep left behind (never read; one sweep per folder at a time)."""
+    for folder in (runs_dir(out), traces_dir(out)):
+        for tmp in folder.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+
+def forget(out: Path, ids: Iterable[str]) -> None:
+    """Delete the record and trace of each run id (a fresh rerun)."""
+    for rid in ids:
+        run_path(out, rid).unlink(missing_ok=True)
+        trace_path(out, rid).unlink(missing_ok=True)
 
 
 @functools.cache

@@ -9,7 +9,7 @@ from typing import ClassVar
 import numpy as np
 
 from lanebench.controllers.config import build_config, config_dict
-from lanebench.controllers.triggers import Trigger, make_trigger
+from lanebench.controllers.triggers import EveryStep, Trigger, make_trigger
 from lanebench.plants import Lane, Limits, Reference, Unicycle
 from lanebench.plants.errors import ConfigError
 
@@ -18,7 +18,7 @@ from lanebench.plants.errors import ConfigError
 class Problem:
     """What a controller may know: the model, reference, lane, step and limits; never the simulator.
 
-    dt: simulation step [s]; horizon: run length [s]; mismatch_bound: ubar of eq. 14.
+    dt: simulation step [s]; horizon: run length [s]; mismatch_bound: ubar of eq. 14; steps: N = horizon / dt.
     """
 
     model: Unicycle
@@ -28,11 +28,12 @@ class Problem:
     horizon: float
     limits: Limits
     mismatch_bound: tuple[float, float]
+    steps: int
 
     @classmethod
     def from_scenario(cls, scenario) -> "Problem":
         return cls(scenario.model, scenario.reference, scenario.lane, scenario.dt, scenario.horizon,
-                   scenario.limits, tuple(float(u) for u in scenario.mismatch_bound()))
+                   scenario.limits, tuple(float(u) for u in scenario.mismatch_bound()), scenario.steps)
 
 
 @dataclass(frozen=True)
@@ -51,12 +52,11 @@ class Controller(abc.ABC):
 
     Subclasses set ``name`` (registry key, snake_case) and ``Config`` (a frozen
     dataclass; required fields have no default) and implement ``update``.
-    ``default_trigger`` is the trigger spec used when none is configured.
+    ``default_trigger()`` gives the trigger spec used when none is configured (it may read the config).
     """
 
     name: ClassVar[str]
     Config: ClassVar[type] = NoConfig
-    default_trigger: ClassVar[dict] = {"kind": "every_step"}
 
     def __init__(self, config=None, *, trigger: dict | Trigger | None = None, **params):
         if config is not None and params:
@@ -66,11 +66,24 @@ class Controller(abc.ABC):
         elif not isinstance(config, self.Config):
             raise ConfigError("config", config, f"must be a {self.Config.__name__}")
         self.config = config
-        self.trigger = make_trigger(trigger if trigger is not None else dict(self.default_trigger))
+        default = self.default_trigger()
+        if default is None and trigger is not None:
+            raise ConfigError("trigger", trigger, f"is not used: {self.name} decides its own updates with this config")
+        self.trigger = make_trigger(trigger if trigger is not None else default if default is not None else EveryStep())
+
+    def default_trigger(self) -> dict | None:
+        """The trigger spec when none is configured (``self.config`` is set): every step by default.
+
+        None: the controller's own ``due`` decides (a configured trigger is refused, ``resolved()`` has
+        none, and ``self.trigger`` is an every-step placeholder that is told of samples, never asked)."""
+        return {"kind": "every_step"}
 
     def resolved(self) -> dict:
         """Everything that defines this controller: name, config and trigger, as plain data."""
-        return {"kind": self.name, **config_dict(self.config), "trigger": self.trigger.spec()}
+        out = {"kind": self.name, **config_dict(self.config)}
+        if self.default_trigger() is not None:
+            out["trigger"] = self.trigger.spec()
+        return out
 
     def reset(self, problem: Problem, *, seed: int) -> None:
         """Prepare a run: store the problem, build solvers, seed the RNG. Call super().reset()."""
@@ -79,10 +92,12 @@ class Controller(abc.ABC):
         self.trigger.reset(problem)
 
     @abc.abstractmethod
-    def update(self, t: float, x) -> np.ndarray:
-        """One control update: the commanded input (v [m/s], w [rad/s]) at time t [s]."""
+    def update(self, t: float, x) -> tuple[float, float]:
+        """One control update: the commanded input (v [m/s], w [rad/s]) at time t [s].
 
-    def sample(self, t: float, x):
+        Built-ins return a tuple of two floats; the engine accepts any length-2 sequence of numbers."""
+
+    def sample(self, t: float, x) -> tuple[float, float]:
         """Run ``update`` and tell the trigger; what the engine calls at each sample."""
         u = self.update(t, x)
         self.trigger.sampled(t, x)

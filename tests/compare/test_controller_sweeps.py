@@ -61,7 +61,7 @@ def test_adding_a_sweep_row_keeps_the_other_run_ids(tmp_path):
     ("{ gamma = [0.001, 0.001] }", "sweep.gamma", "repeated values"),
     ("{ kind = [\"lqr\"] }", "sweep.kind", "cannot be swept"),
     ("{ gama = [0.001] }", "gama", "did you mean"),
-    ("{ gamma = [-1.0] }", "gamma", "must be positive"),
+    ("{ gamma = [-1.0] }", "gamma", "positive"),
     ("[0.001]", "sweep", "non-empty table"),
 ])
 def test_bad_sweeps_name_file_row_field_and_value(tmp_path, sweep, field, message):
