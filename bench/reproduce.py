@@ -269,7 +269,7 @@ def horizon_rows(out: Path, data: dict[str, pd.DataFrame]) -> list[tuple[str, st
     rows = [(lab, cid, part, g[g.seed.isin(seeds)]) for lab, cid, part, g in rows]
     for sid in h.scenario.drop_duplicates():
         for cid in h.controller.drop_duplicates():
-            rows.append((sid.split("_")[-1], cid, "horizon", rows_of(h, cid, sid)))
+            rows.append((sid.split("_")[-1].replace("s", " s"), cid, "horizon", rows_of(h, cid, sid)))
     return rows
 
 
@@ -280,7 +280,7 @@ def horizon_table(out: Path, data: dict[str, pd.DataFrame]) -> tuple[str, dict]:
         cmp = paired(base[lab], g) if base[lab] is not g else ("(base)", "(base)")
         rms_tail = tail_rms(out, part, g)
         drift, change = values(g, "diag_weight_drift_5s"), values(g, "diag_weight_change")
-        facts[(lab, cid)] = dict(rms_tail=float(np.median(rms_tail)), drift=float(np.median(drift)),
+        facts[(lab, cid)] = dict(rms_tail=float(np.median(rms_tail)), settled=int((rms_tail < 0.01).sum()), drift=float(np.median(drift)),
                                  change=float(np.median(change)), left=left(g), n=len(g),
                                  spread=weight_spread(g), first=median(g[g.violated.astype(bool)], "first_violation"))
         rows.append([lab, f"`{cid}`", f"{len(g)}", left_rate(g), _num(facts[(lab, cid)]["first"]),
@@ -383,7 +383,7 @@ def findings(data: dict[str, pd.DataFrame], hfacts: dict) -> str:
     rob_rep = rows_of(rob, "et_adp_repaired")
     rob_rate = 100 * left(rob_rep) / len(rob_rep) if len(rob_rep) else math.nan
     hz = {k: v for k, v in hfacts.items()}
-    h200 = [k for k in hz if k[0] == "200s"]
+    h200 = [k for k in hz if k[0] == "200 s"]
     text = f"""\
 **Update counts.** The paper reports 3826 (scenario 1) and 7763 (scenario 2) updates. Over {n} seeds we
 measure a median of {median(s1, 'diag_events'):.0f} and {median(s2, 'diag_events'):.0f} feedback events (IQR and the
@@ -430,11 +430,13 @@ after the row was fixed, not run on the robustness suite) the lane is left in
 {median(lo, 'diag_events'):.0f} events against {median(s2, 'diag_events'):.0f}: over 20 s the closed loop is set by the
 random initial weights and the analytic barrier term."""
     if h200:
-        on, off, on20 = hz[("200s", "et_adp_cbf")], hz[("200s", "learning_off")], hz[("20 s", "et_adp_cbf")]
+        on, off, on20 = hz[("200 s", "et_adp_cbf")], hz[("200 s", "learning_off")], hz[("20 s", "et_adp_cbf")]
         random_spread = math.sqrt(23 / 12)  # E|W - mean| for independent U[0, 1]^23 draws, about sqrt(l_N / 12)
         settle = ("the weights settle where the seed puts them instead of converging to one set of optimal weights"
                   if on["spread"] > 0.5 * random_spread else "consistent with convergence to one set of weights")
-        tail = "smaller" if on["rms_tail"] < off["rms_tail"] else "not smaller"
+        ratio = on["rms_tail"] / off["rms_tail"]
+        tail = ("within 25 % of each other: learning does not make the difference" if 0.8 <= ratio <= 1.25
+                else "smaller with learning" if ratio < 1 else "larger with learning")
         text += f""" Over 200 s ({on['n']} seeds, paired with the 20 s runs of the same seeds) the weights move by a
 median of {on['change']:.3g} in all (abs(W(T) - W(0)); a U[0, 1] start has norm about {math.sqrt(23 / 3):.1f}) and by
 {on['drift']:.2g} over the last 5 s (20 s runs: {on20['drift']:.2g}): they stop moving soon after the probing ends
@@ -443,8 +445,9 @@ at 10 s. The final weights of different seeds lie a median {on['spread']:.3g} fr
 seeds with learning and {off['left']}/{off['n']} without, at a median first exit of {on20['first']:.2g} s (20 s
 runs): the exits happen in the initial transient, which a longer horizon cannot undo. Fig. 3's tracking error
 "converging toward zero": the median RMS position error over the last 5 s is {on['rms_tail']:.2g} m at 200 s
-with learning and {off['rms_tail']:.2g} m without ({tail} with learning; 20 s: {on20['rms_tail']:.2g} m); the
-horizon table gives the final errors, whose upper quartile shows the seeds that have left the lane."""
+with learning and {off['rms_tail']:.2g} m without ({tail}; 20 s: {on20['rms_tail']:.2g} m); it is below 1 cm in
+{on['settled']}/{on['n']} seeds with learning and {off['settled']}/{off['n']} without: the error converges in those
+seeds whether or not the critic learns."""
     return text
 
 

@@ -27,13 +27,13 @@ quadratic: 6).
 Barrier (Sec. IV-C as printed with the defaults lookahead = 0, schedule = "cosine"): h_cbf = r_hw - |e_lat|
 depends on the position only, so G'(z) grad B_bound has no w component; and the printed s(h) makes
 dB_bound/dh weakest at the lane edge (-k_p / c^2 = -3.5 at h = 0 against -26.4 at mid-lane) and
-reverse sign 8.2 mm outside the lane (``bounded_barrier``). Two config fields repair this:
+reverse sign 8.2 mm outside the lane (``plants.cost.bounded_barrier``). Two config fields repair this:
   * lookahead = l > 0: h = r_hw - l - |e_lat(p_l)| at the look-ahead point p_l = p + l (cos th, sin th)
     (the cbf_qp barrier; with lane_mode = geometric, h >= 0 implies the robot is in the lane); then
     dh/dth = l n'(-sin th, cos th) (-sgn e_lat) and the barrier acts through w as well as v;
   * schedule = "held" (the printed s inside the lane, s = 1 outside) or "quadratic" (s = (1 - h/r)^2,
     steepest at the edge), r = r_hw - l the largest h, with 1/(h + c) replaced for h < 0 by its tangent
-    line (1 - h/c)/c (``repaired_barrier``): B_bound is C^1 and decreasing in h at any distance outside
+    line (1 - h/c)/c (``plants.cost.repaired_barrier``): B_bound is C^1 and decreasing in h at any distance outside
     the lane (it keeps pushing inwards).
 """
 
