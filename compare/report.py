@@ -2,16 +2,15 @@
 of the runs and the exact command that reproduces them.
 
 ``lanebench run`` leaves DIR/invocation.json (the suite file, its SHA-256, the options that
-change results) and DIR/suite.toml (a copy of the suite as run); the report reads both.
+change results) and DIR/suite.toml (a copy of the suite as run; both written by
+``store.record_invocation``); the report reads both.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shlex
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -19,22 +18,8 @@ import pandas as pd
 
 from lanebench.compare import plots, stats
 from lanebench.compare.metrics import METRIC
-from lanebench.compare.store import atomic_write, read_runs
+from lanebench.compare.store import INVOCATION, atomic_write, read_runs
 from lanebench.compare.tables import load_summary, render
-
-INVOCATION = "invocation.json"
-
-
-def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
-    """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
-    out = Path(out)
-    text = Path(suite_path).read_bytes()
-    atomic_write(out / "suite.toml", text)
-    info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
-            "only": list(only) if only else None, "fresh": fresh,
-            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
-
 
 def reproduce_command(out: Path, suite_name: str) -> str:
     """The ``lanebench run`` command that reproduces the results in ``out`` (into the same folder).
@@ -57,9 +42,11 @@ def reproduce_command(out: Path, suite_name: str) -> str:
 def _provenance(out: Path) -> list[str]:
     """Counts of statuses, commits, versions and platforms over every stored run."""
     commits, versions, platforms, statuses, suites = Counter(), Counter(), Counter(), Counter(), Counter()
+    sources = Counter()
     for r in read_runs(out):
         p = r.get("provenance", {})
         commits[p.get("git_commit") or "unknown"] += 1
+        sources[(r.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")] += 1
         versions[json.dumps(p.get("versions", {}), sort_keys=True)] += 1
         platforms[f"{p.get('platform')} ({p.get('machine')}), Python {p.get('python')}"] += 1
         statuses[r.get("status")] += 1
@@ -67,6 +54,8 @@ def _provenance(out: Path) -> list[str]:
     lines = [f"- runs: {sum(statuses.values())} ({', '.join(f'{k}: {v}' for k, v in sorted(statuses.items()))})",
              f"- suites: {', '.join(f'{k} ({v})' for k, v in suites.items())}"]
     lines += [f"- git commit `{c}`: {n} runs" for c, n in commits.most_common()]
+    lines += [f"- lanebench sources (SHA-256 in the code fingerprint) `{h}`: {n} runs"
+              for h, n in sources.most_common()]
     for v, n in versions.most_common():
         lines.append(f"- versions ({n} runs): " + ", ".join(f"{k} {x}" for k, x in json.loads(v).items()))
     lines += [f"- platform ({n} runs): {p}" for p, n in platforms.most_common()]

@@ -4,6 +4,8 @@ Layout (the result contract, documented in the README):
   DIR/runs/<run_id>.json    resolved config, metrics, status, traceback, diagnostics, provenance
   DIR/traces/<run_id>.npz   t, x, x_ref, u, u_cmd, updated
   DIR/summary.csv           one row per run, rebuilt from runs/*.json
+  DIR/invocation.json       the suite file, its SHA-256 and the options of the last ``lanebench run``
+  DIR/suite.toml            a copy of that suite file
 Every file is written to a temporary name in its folder and renamed, so a killed run
 leaves either the old file, the new one, or a stray ``*.tmp`` that readers ignore.
 """
@@ -11,16 +13,13 @@ leaves either the old file, the new one, or a stray ``*.tmp`` that readers ignor
 from __future__ import annotations
 
 import csv
-import functools
+import hashlib
 import io
 import json
 import math
 import os
-import platform
-import subprocess
-import sys
+import time
 import warnings
-from importlib import metadata
 from pathlib import Path
 from typing import Iterable
 
@@ -104,9 +103,13 @@ def read_runs(out: Path) -> list[dict]:
     return records
 
 
+def finished_records(out: Path) -> dict[str, dict]:
+    """Runs already done in DIR by run id: readable records whose status is not ``error`` (errors rerun)."""
+    return {r["run_id"]: r for r in read_runs(out) if r.get("status") != "error" and "run_id" in r}
+
+
 def finished_ids(out: Path) -> set[str]:
-    """Run ids already done in DIR: readable records whose status is not ``error`` (errors rerun)."""
-    return {r["run_id"] for r in read_runs(out) if r.get("status") != "error" and "run_id" in r}
+    return set(finished_records(out))
 
 
 def summary_row(record: dict) -> dict:
@@ -128,6 +131,20 @@ def write_summary(out: Path, records: list[dict]) -> Path:
     path = summary_path(out)
     atomic_write(path, buf.getvalue().encode())
     return path
+
+
+INVOCATION = "invocation.json"
+
+
+def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
+    """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
+    out = Path(out)
+    text = Path(suite_path).read_bytes()
+    atomic_write(out / "suite.toml", text)
+    info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
+            "only": list(only) if only else None, "fresh": fresh,
+            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
 
 
 def load_trace(out: Path, run_id: str) -> dict[str, np.ndarray]:
@@ -154,20 +171,3 @@ def forget(out: Path, ids: Iterable[str]) -> None:
         run_path(out, rid).unlink(missing_ok=True)
         trace_path(out, rid).unlink(missing_ok=True)
 
-
-@functools.cache
-def provenance() -> dict:
-    """Versions, git commit and platform of this process, for every run record."""
-    versions = {}
-    for dist in ("lanebench", "numpy", "scipy", "casadi", "osqp", "control", "qpsolvers"):
-        try:
-            versions[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            versions[dist] = None
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                                text=True, timeout=5).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
-    return {"versions": versions, "python": sys.version.split()[0], "git_commit": commit,
-            "platform": platform.platform(), "machine": platform.machine()}
