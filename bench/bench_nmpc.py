@@ -4,9 +4,15 @@ implementation of the same problem, measured in the same run on the same sequenc
 The states are those of one closed-loop run of the default ``nmpc`` on the paper's scenario (20 Hz,
 20 s, 400 updates). Each method replays them in order, warm-starting from its own previous solution.
 Accuracy: max |u_0 - u_0*| over the sequence, u_0* from a cold IPOPT solve at tol 1e-10 of the same NLP.
-Finally one 20 s closed-loop run per lane setting is timed end to end.
+The solver comparison with ``--lane soft`` uses the paper-offset lane rows (``lane_offset = "paper"``): the
+geometric rows' frames depend on each method's own previous plan, so the same state sequence would not give
+the same NLP. Finally one 20 s closed-loop run per lane setting (geometric rows included) is timed end to
+end, with the per-update p50 of the engine's timing.
 
-    python bench/bench_nmpc.py [--lane off|soft] [--states 400]
+    python bench/bench_nmpc.py [--lane off|soft] [--states 400] [--closed-loop-only]
+
+The closed-loop table also gives the per-update p50 in process CPU time (time.process_time), which an
+oversubscribed machine inflates far less than wall time.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import argparse  # noqa: E402
 import os  # noqa: E402
 import platform  # noqa: E402
 from datetime import datetime, timezone  # noqa: E402
-from time import perf_counter  # noqa: E402
+from time import perf_counter, process_time  # noqa: E402
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
@@ -108,20 +114,25 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lane", choices=["off", "soft"], default="off")
     ap.add_argument("--states", type=int, default=400)
+    ap.add_argument("--closed-loop-only", action="store_true")
     args = ap.parse_args()
+    if args.closed_loop_only:
+        closed_loop()
+        return
     problem = Problem.from_scenario(PAPER)
 
-    trace = simulate(make("nmpc", lane=args.lane), PAPER, seed=0)
+    lane = dict(lane=args.lane, lane_offset="paper")
+    trace = simulate(make("nmpc", **lane), PAPER, seed=0)
     idx = np.flatnonzero(trace.updated)[:args.states]
     seq = [(float(trace.t[k]), tuple(trace.x[k])) for k in idx]
 
-    probe = make("nmpc", lane=args.lane)
+    probe = make("nmpc", **lane)
     probe.reset(problem, seed=0)
     u_star = tight_first_controls(probe, seq)
 
     rows = []
     for name, params in METHODS.items():
-        c = make("nmpc", lane=args.lane, **params)
+        c = make("nmpc", **lane, **params)
         c.reset(problem, seed=0)
         us, times = replay(c.update, seq)
         d = c.diagnostics()
@@ -144,13 +155,32 @@ def main():
     for name, solve50, upd50, upd95, err, it, fails in rows:
         print(f"| {name} | {solve50:.3f} | {upd50:.3f} | {upd95:.3f} | {p50 / upd50:.1f}x | {err:.1e} | {it:.2f} | {fails} |")
 
-    print("\n| closed loop, 20 s at 20 Hz (default solver) | wall [s] | updates | failures | status |")
-    print("|---|---|---|---|---|")
-    for lane in ("off", "soft"):
+    closed_loop()
+
+
+def closed_loop():
+    """One 20 s closed-loop run of the paper's scenario per lane setting: wall and CPU time per update."""
+    print(f"\n{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, load {os.getloadavg()}")
+    print("| closed loop, 20 s at 20 Hz (default solver) | wall [s] | update p50 [ms] | update p50 CPU [ms] | updates "
+          "| failures | status |")
+    print("|---|---|---|---|---|---|---|")
+    for params in (dict(lane="off"), dict(lane="soft", lane_offset="paper"), dict(lane="hard", lane_offset="paper"),
+                   dict(lane="soft"), dict(lane="hard")):
+        c, cpu = make("nmpc", **params), []
+        update = c.update
+
+        def timed(t, x, update=update):
+            t0 = process_time()
+            u = update(t, x)
+            cpu.append(process_time() - t0)
+            return u
+        c.update = timed
         t0 = perf_counter()
-        tr = simulate(make("nmpc", lane=lane), PAPER, seed=0)
+        tr = simulate(c, PAPER, seed=0)
         wall = perf_counter() - t0
-        print(f"| lane = {lane} | {wall:.2f} | {int(tr.updated.sum())} | {int(tr.diagnostics['failures'])} | {tr.status} |")
+        print(f"| {params} | {wall:.2f} | {np.median(tr.update_time) * 1e3:.3f} | {np.median(cpu) * 1e3:.3f} | "
+              f"{int(tr.updated.sum())} | {int(tr.diagnostics['failures'])} | {tr.status} |")
+    print(f"load after: {os.getloadavg()}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """The ``lanebench`` command line: run suites, list what is available, print tables.
 
-Bad input exits with status 2 and one line naming the file, the field and the value.
+Exit status: 0 done; 1 ``run`` finished but some run ended with status ``error``; 2 bad input (one
+line naming the file, the field and the value; options are checked before anything is printed);
+130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--only", nargs="+", metavar="ID", help="run only these controller, scenario or run ids")
     run.add_argument("--seeds", type=int, metavar="N", help="override the suite's seeds with 0..N-1")
     run.add_argument("--fresh", action="store_true", help="ignore earlier results in the folder")
+    run.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                     help="import MODULE first (e.g. one that @register's a controller); found on sys.path "
+                     "or in the suite file's folder; repeatable")
 
     sub.add_parser("list", help="controllers (with source and status), references and shipped suites")
 
@@ -50,6 +55,22 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("dir", type=Path)
     report.add_argument("--baseline", metavar="ID", help="controller to compare against (default: the first)")
     report.add_argument("--dest", type=Path, help="the Markdown file (default: DIR/report.md)")
+    fal = sub.add_parser("falsify", help="search each controller's worst case (lowest min_margin) over the "
+                         "scenarios' sweep boxes; write counterexample suites, curves and a table")
+    fal.add_argument("suite", help="a shipped suite name or a .toml file whose scenarios declare a sweep")
+    fal.add_argument("--controllers", nargs="+", metavar="ID", help="only these controller ids")
+    fal.add_argument("--scenarios", nargs="+", metavar="ID", help="only these scenario ids")
+    fal.add_argument("--budget", type=int, default=200, help="runs per (scenario, controller) (default: 200)")
+    fal.add_argument("--method", choices=("cmaes", "random"), default="cmaes",
+                     help="CMA-ES with restarts (default) or uniform random search")
+    fal.add_argument("--seed", type=int, default=0, help="falsifier seed (default: 0)")
+    fal.add_argument("--until-violation", action="store_true", help="stop each search at its first violation")
+    fal.add_argument("--out", type=Path, help="results folder (default: ./lanebench-results/<suite name>/falsify)")
+    fal.add_argument("--jobs", type=int, help="worker processes, as for run")
+    fal.add_argument("--dask", metavar="ADDRESS", help="run on Dask, as for run")
+    fal.add_argument("--format", choices=("md", "csv", "latex"), default="md", help="format of the printed table")
+    fal.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                     help="import MODULE first, as for run; repeatable")
     plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
                           "margin and Pareto plots (PNG and PDF)")
     plot.add_argument("dir", type=Path)
@@ -79,9 +100,23 @@ class _Progress:
             self.bar.close()
 
 
+def _interruptible(out: Path, work):
+    """work(progress_bar) under a progress bar; on Ctrl-C say what was kept and return None (exit 130)."""
+    bar = _Progress()
+    try:
+        result = work(bar)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",
+              file=sys.stderr)
+        return None
+    bar.close()
+    return result
+
+
 def cmd_run(args) -> int:
     # Only what runs before the pool starts is imported here (pandas and the tables come after it).
-    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite
+    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available, run_suite, select
     from lanebench.compare.store import record_invocation, summary_row
     from lanebench.compare.suite import load_suite
 
@@ -91,20 +126,16 @@ def cmd_run(args) -> int:
         raise LanebenchError(f"--seeds: must be at least 1, got {args.seeds}")
     if args.dask is not None and not dask_available():
         raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
-    suite = load_suite(args.suite, seeds=args.seeds)
+    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports))
+    select(suite.runs(), args.only)  # an unknown --only id fails before anything is written
     out = args.out or Path("lanebench-results") / suite.name
     out.mkdir(parents=True, exist_ok=True)
-    record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh)
-    bar = _Progress()
-    try:
-        records = run_suite(suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar,
-                            dask=args.dask, notify=lambda line: print(f"lanebench: {line}", file=sys.stderr))
-    except KeyboardInterrupt:
-        bar.close()
-        print(f"lanebench: interrupted; finished runs are kept in {out} (rerun the same command to continue)",
-              file=sys.stderr)
+    record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports)
+    records = _interruptible(out, lambda bar: run_suite(
+        suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
+        notify=lambda line: print(f"lanebench: {line}", file=sys.stderr)))
+    if records is None:
         return 130
-    bar.close()
     import pandas as pd
 
     from lanebench.compare.tables import comparison, render
@@ -116,6 +147,29 @@ def cmd_run(args) -> int:
         print(f"lanebench: run {r['run_id']} ({r['scenario_id']} / {r['controller_id']} / seed {r['seed']}): "
               f"{r['status']}: {last}", file=sys.stderr)
     print(f"results: {out}", file=sys.stderr)
+    return 1 if any(r["status"] == "error" for r in records) else 0
+
+
+def cmd_falsify(args) -> int:
+    from lanebench.compare import falsify as fz
+    from lanebench.compare.runner import DASK_INSTALL_HINT, dask_available
+    from lanebench.compare.suite import load_suite
+
+    if args.jobs is not None and args.jobs < 1:
+        raise LanebenchError(f"--jobs: must be at least 1, got {args.jobs}")
+    if args.dask is not None and not dask_available():
+        raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
+    suite = load_suite(args.suite, imports=tuple(args.imports))
+    out = args.out or Path("lanebench-results") / suite.name / "falsify"
+    options = dict(controllers=args.controllers, scenarios=args.scenarios, budget=args.budget, method=args.method,
+                   seed=args.seed, until_violation=args.until_violation)
+    searches = _interruptible(out, lambda bar: fz.falsify(suite, out, jobs=args.jobs, dask=args.dask, progress=bar,
+                                                          **options))
+    if searches is None:
+        return 130
+    fz.write_outputs(suite, searches, out, fz.command_line(args.suite, out, args.imports, **options))
+    print(fz.render_table(fz.summary_table(searches), args.format), end="")
+    print(f"results: {out} (worst cases as suites in {out / 'worst-cases'})", file=sys.stderr)
     return 0
 
 
@@ -124,9 +178,11 @@ def cmd_list(args) -> int:
     from lanebench.compare.suite import shipped_suites
     from lanebench.plants import REFERENCES
 
+    entries = sorted(controllers.available(check=True).items())
+    width = max(len(entry.source) for _, entry in entries)
     print("controllers:")
-    for name, entry in sorted(controllers.available(check=True).items()):
-        print(f"  {name:<16} {entry.source:<24} {entry.status}")
+    for name, entry in entries:
+        print(f"  {name:<16} {entry.source:<{width}}  {entry.status}")
     print("references:")
     for kind, cls in REFERENCES.items():
         params = ", ".join(f"{f.name}={f.default}" for f in fields(cls))
@@ -139,19 +195,20 @@ def cmd_list(args) -> int:
 
 def cmd_table(args) -> int:
     from lanebench.compare.tables import DEFAULT_METRICS, comparison, load_summary, render
+    if args.baseline and not args.stats:
+        raise LanebenchError("--baseline: needs --stats")
     summary = load_summary(args.dir)
     if not args.stats:
-        if args.baseline:
-            raise LanebenchError("--baseline: needs --stats")
         print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format), end="")
         return 0
     from lanebench.compare import stats
     metrics = args.metrics or stats.STAT_METRICS
+    pairs = stats.paired(summary, args.baseline, metrics) if args.baseline else None  # fails before printing
     cells, bold = stats.stats_table(stats.describe(summary, metrics), metrics)
-    print(render(cells, args.format, bold), end="")
-    if args.baseline:
-        print()
-        print(render(stats.paired_table(stats.paired(summary, args.baseline, metrics)), args.format), end="")
+    text = render(cells, args.format, bold)
+    if pairs is not None:
+        text += "\n" + render(stats.paired_table(pairs), args.format)
+    print(text, end="")
     return 0
 
 
@@ -176,10 +233,14 @@ def cmd_plot(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot, "report": cmd_report}[args.command](args)
+        return {"run": cmd_run, "list": cmd_list, "table": cmd_table, "plot": cmd_plot, "report": cmd_report,
+                "falsify": cmd_falsify}[args.command](args)
     except LanebenchError as exc:
         print(f"lanebench: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # outside a sweep (which handles its own): nothing to keep
+        print("lanebench: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # output piped into head and friends
         sys.stderr.close()
         return 0

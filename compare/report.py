@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from lanebench.compare import plots, stats
+from lanebench.compare import falsify, plots, stats
 from lanebench.compare.metrics import METRIC
 from lanebench.compare.store import INVOCATION, atomic_write, read_runs
 from lanebench.compare.tables import load_summary, render
@@ -34,6 +34,8 @@ def reproduce_command(out: Path, suite_name: str) -> str:
     cmd = ["lanebench", "run", info["suite"], "--out", str(out)]
     if info.get("seeds"):
         cmd += ["--seeds", str(info["seeds"])]
+    for module in info.get("imports") or ():
+        cmd += ["--import", module]
     if info.get("only"):
         cmd += ["--only", *info["only"]]
     return " ".join(shlex.quote(c) for c in cmd)
@@ -79,6 +81,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     summary = load_summary(out)
     controllers = list(dict.fromkeys(summary["controller"]))
     baseline = baseline or controllers[0]
+    stats.check_baseline(summary, baseline)
     desc = stats.describe(summary, metrics, seed=seed)
     safety = [m for m in metrics if METRIC[m].group == "safety"]
 
@@ -110,6 +113,8 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     for path in figures:
         if path.suffix == ".png":
             lines += [f"![{path.stem}]({rel(path)})", f"({path.stem}: [PDF]({rel(path.with_suffix('.pdf'))}))", ""]
+    for folder in (out, out / "falsify"):  # `lanebench falsify` writes into DIR/falsify by default
+        lines += falsify.report_lines(folder, dest.parent)
     lines += ["## Provenance", "", *_provenance(out), "", "## Reproduce", "", "```sh",
               reproduce_command(out, str(summary["suite"].iloc[0])), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
               "```", "",

@@ -8,6 +8,7 @@ only the runs in flight; rerunning skips the finished ones. Results do not depen
 from __future__ import annotations
 
 import contextlib
+import importlib
 import importlib.util
 import multiprocessing
 import os
@@ -18,7 +19,7 @@ import warnings
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import lanebench
 from lanebench import controllers
@@ -51,8 +52,11 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
               "controller": spec.controller, "provenance": provenance()}
     scenario = Scenario.from_spec(spec.scenario)
+    record["mismatch"] = {"actuator_gain": list(scenario.actuator_gain), "input_delay": scenario.input_delay}
     trace = None
     try:
+        for module in spec.imports:  # user modules (--import, kind = "module:Class"): a fresh worker needs them
+            importlib.import_module(module)
         controller = _build(spec.controller)
         record["fingerprint"] = code if code is not None else fingerprint(controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
@@ -115,7 +119,7 @@ def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
     return [r for r in runs if {r.controller_id, r.scenario_id, r.run_id} & wanted]
 
 
-def _current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
+def current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
     """The code fingerprint of each controller row as the code stands now (None: it cannot be built)."""
     code = {}
     for r in runs:
@@ -127,7 +131,8 @@ def _current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
     return code
 
 
-def _stale(stored: dict | None, current: dict | None) -> str | None:
+def stale_because(stored: dict | None, current: dict | None) -> str | None:
+    """Why a stored run with fingerprint ``stored`` must be rerun under the ``current`` code (None: it is current)."""
     return "the controller cannot be built now" if current is None else stale_reason(stored, current)
 
 
@@ -165,10 +170,10 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     runs = select(suite.runs(), only)
     if fresh:
         forget(out, (r.run_id for r in runs))
-    code = _current_code(runs)
+    code = current_code(runs)
     done = finished_records(out)
     stale = {r.run_id: reason for r in runs if r.run_id in done
-             and (reason := _stale(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
+             and (reason := stale_because(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
     if stale:
         (notify or _warn)(_stale_message(stale))
     todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
@@ -182,24 +187,44 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
         if progress:
             progress(count, total)
 
-    workers = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
-    if dask is not None:
-        _run_dask(todo, out, dask, jobs, finished, code)
-    elif todo and workers == 1:
-        if not lanebench.BLAS_SINGLE_THREADED:
-            warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
-                          "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
-                          stacklevel=2)
-        for spec in todo:
-            execute(spec, out, code[spec.controller_id])
-            finished()
-    elif todo:
-        _run_pool(todo, out, workers, finished, code)
+    if todo:
+        with executor(jobs, dask, len(todo)) as run:
+            run(todo, out, finished, code)
     by_id = {r["run_id"]: r for r in read_runs(out)}
     records = [by_id[r.run_id] for r in runs if r.run_id in by_id]
     ours = {r["run_id"] for r in records}
     write_summary(out, records + [r for r in by_id.values() if r["run_id"] not in ours])
     return records
+
+
+Batch = Callable[[list[RunSpec], Path, Callable[[], None], dict], None]
+
+
+@contextlib.contextmanager
+def executor(jobs: int | None = None, dask: str | None = None, size: int | None = None) -> Iterator[Batch]:
+    """A way to run batches of runs, open until the block ends: ``run(todo, out, finished, code)`` runs
+    and stores every spec of ``todo`` (``code``: the fingerprint of each controller id, ``current_code``)
+    and calls ``finished()`` after each. Serial, a process pool of min(jobs or all cores, size) workers,
+    or Dask (see ``run_suite``); the pool or cluster is started once and serves every batch
+    (falsification sends one batch per generation)."""
+    workers = max(1, min(jobs or os.cpu_count() or 1, size or os.cpu_count() or 1))
+    if dask is not None:
+        with _dask_client(dask, jobs) as client:
+            yield lambda todo, out, finished, code: _run_dask(client, todo, out, finished, code)
+    elif workers == 1:
+        if not lanebench.BLAS_SINGLE_THREADED:
+            warnings.warn("numpy was imported before lanebench with multi-threaded BLAS: serial results may differ "
+                          "in the last bits from process-pool and Dask results (set OPENBLAS_NUM_THREADS=1)",
+                          stacklevel=3)
+
+        def serial(todo, out, finished, code):
+            for spec in todo:
+                execute(spec, out, code[spec.controller_id])
+                finished()
+        yield serial
+    else:
+        with _pool(workers) as pool:
+            yield lambda todo, out, finished, code: _run_pool(pool, todo, out, finished, code)
 
 
 def _pool_context():
@@ -214,20 +239,30 @@ def _pool_context():
     return multiprocessing.get_context("spawn")
 
 
-def _run_pool(todo: list[RunSpec], out: Path, jobs: int, finished: Callable[[], None], code: dict) -> None:
+@contextlib.contextmanager
+def _pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
     """The local process pool (one BLAS thread per worker, SIGINT left to the parent)."""
     ctx = _pool_context()
-    with _single_threaded_children():
+    with _single_threaded_children():  # for the whole pool: it starts workers as runs are submitted
         pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
         try:
-            pending = {pool.submit(execute, spec, out, code[spec.controller_id]) for spec in todo}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    fut.result()
-                    finished()
+            yield pool
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_pool(pool: ProcessPoolExecutor, todo: list[RunSpec], out: Path, finished: Callable[[], None],
+              code: dict) -> None:
+    pending = {pool.submit(execute, spec, out, code[spec.controller_id]) for spec in todo}
+    try:
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                fut.result()
+                finished()
+    finally:
+        for fut in pending:
+            fut.cancel()
 
 
 @contextlib.contextmanager
@@ -247,14 +282,13 @@ def dask_available() -> bool:
     return importlib.util.find_spec("distributed") is not None
 
 
-def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, finished: Callable[[], None],
-              code: dict) -> None:
+@contextlib.contextmanager
+def _dask_client(address: str, jobs: int | None):
     """Dask: ``address`` is ``"local"`` (a LocalCluster of ``jobs`` single-threaded worker processes)
-    or a scheduler address. Workers return (record, trace); this process stores each as it arrives
-    and drops it, so memory stays flat however many runs there are."""
+    or a scheduler address."""
     if not dask_available():
         raise DaskMissingError(DASK_INSTALL_HINT)
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:
         if address == "local":
@@ -269,13 +303,21 @@ def _run_dask(todo: list[RunSpec], out: Path, address: str, jobs: int | None, fi
                 client = stack.enter_context(Client(address, timeout=DASK_CONNECT_TIMEOUT))
             except (OSError, TimeoutError, ValueError) as exc:
                 raise LanebenchError(f"--dask: cannot reach a Dask scheduler at {address!r}: {exc}") from None
-        futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
-                   for spec in todo]
-        try:
-            for fut in as_completed(futures):
-                record, trace = fut.result()
-                write_run(out, record, trace)
-                fut.release()
-                finished()
-        finally:
-            client.cancel(futures)
+        yield client
+
+
+def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], None], code: dict) -> None:
+    """Workers return (record, trace); this process stores each as it arrives and drops it, so
+    memory stays flat however many runs there are."""
+    from distributed import as_completed
+
+    futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
+               for spec in todo]
+    try:
+        for fut in as_completed(futures):
+            record, trace = fut.result()
+            write_run(out, record, trace)
+            fut.release()
+            finished()
+    finally:
+        client.cancel(futures)

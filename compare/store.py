@@ -88,8 +88,7 @@ def write_run(out: Path, record: dict, trace=None) -> None:
         np.savez_compressed(buf, t=trace.t, x=trace.x, x_ref=trace.x_ref, u=trace.u, u_cmd=trace.u_cmd,
                             updated=trace.updated)
         atomic_write(trace_path(out, run_id), buf.getvalue())
-    text = json.dumps(_json_safe(record), indent=1, sort_keys=True, allow_nan=False)
-    atomic_write(run_path(out, run_id), text.encode())
+    atomic_write(run_path(out, run_id), json_bytes(record))
 
 
 def read_runs(out: Path) -> list[dict]:
@@ -101,6 +100,19 @@ def read_runs(out: Path) -> list[dict]:
         except (OSError, json.JSONDecodeError) as exc:
             warnings.warn(f"{path}: unreadable run record skipped ({exc})", stacklevel=2)
     return records
+
+
+def read_record(out: Path, run_id: str) -> dict | None:
+    """The record of one run, or None when it is missing or unreadable (an unfinished run)."""
+    try:
+        return json.loads(run_path(out, run_id).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def json_bytes(value) -> bytes:
+    """Indented JSON with sorted keys; NaN and Inf as strings (see ``_json_safe``)."""
+    return json.dumps(_json_safe(value), indent=1, sort_keys=True, allow_nan=False).encode()
 
 
 def finished_records(out: Path) -> dict[str, dict]:
@@ -136,13 +148,13 @@ def write_summary(out: Path, records: list[dict]) -> Path:
 INVOCATION = "invocation.json"
 
 
-def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool) -> None:
+def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool, imports=()) -> None:
     """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
     out = Path(out)
     text = Path(suite_path).read_bytes()
     atomic_write(out / "suite.toml", text)
     info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
-            "only": list(only) if only else None, "fresh": fresh,
+            "only": list(only) if only else None, "fresh": fresh, "imports": list(imports),
             "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
 

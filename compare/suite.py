@@ -6,23 +6,27 @@ A malformed file raises SuiteError naming the file, the field and the bad value.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import math
+import sys
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from lanebench import controllers
+from lanebench.controllers import PluginError, Problem
+from lanebench.controllers.registry import is_path
 from lanebench.plants import Scenario, make_reference
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_keys, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
 SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
 SCENARIO_KEYS = ("id", "reference", "lane_half_width", "x0", "horizon", "dt", "limits", "noise_std",
-                 "disturbance", "allow_outside_start", "sweep")
+                 "disturbance", "actuator_gain", "input_delay", "allow_outside_start", "sweep")
 # Sweep axes, in the fixed order in which grids are expanded and random draws are made.
 #   offset [r_hw]   initial lateral offset along the reference normal at t = 0, a fraction of r_hw in (-1, 1)
 #   heading [rad]   initial heading relative to theta_d(0)
@@ -30,11 +34,19 @@ SCENARIO_KEYS = ("id", "reference", "lane_half_width", "x0", "horizon", "dt", "l
 #   noise_scale     multiplies the row's noise_std
 #   disturbance_scale  multiplies the row's disturbance
 #   reference       a list of reference tables (kind and parameters)
-SWEEP_AXES = ("reference", "lane_half_width", "offset", "heading", "noise_scale", "disturbance_scale")
-SWEEP_KEYS = ("mode", "draws") + SWEEP_AXES
+#   disturbance_v [m/s], disturbance_w [rad/s]  the input disturbance's components; in random mode
+#                   `knots` = K independent values each, a piecewise-constant profile (Scenario)
+#   k_v, k_w        actuator gains of the plant (model mismatch)
+#   input_delay     the plant's input delay [whole steps]
+# New axes go at the end: random draws of the earlier axes stay as they were.
+SWEEP_AXES = ("reference", "lane_half_width", "offset", "heading", "noise_scale", "disturbance_scale",
+              "disturbance_v", "disturbance_w", "k_v", "k_w", "input_delay")
+SWEEP_KEYS = ("mode", "draws", "knots") + SWEEP_AXES
+PROFILE_AXES = ("disturbance_v", "disturbance_w")
 SWEEP_STREAM = 104729  # SeedSequence word of the sweep-draw stream
 RUN_SEED_STREAM = 1299709  # SeedSequence word of the per-run seeds
 LIMIT_KEYS = ("v_min", "v_max", "w_min", "w_max")
+PROBLEM_KEYS = ("reference", "lane_half_width", "horizon", "dt", "limits")  # what a Problem is built from
 
 
 class SuiteError(LanebenchError, ValueError):
@@ -54,6 +66,7 @@ class RunSpec:
     case: int = 0  # draw index within the scenario's sweep (0 without a sweep)
     replicate: int = 0  # entry of the suite's seeds this run repeats the draw with
     draw: tuple = ()  # (axis, value) pairs of the sweep draw; empty without a sweep
+    imports: tuple[str, ...] = ()  # modules to import before building the controller (not in the run id)
 
     @property
     def run_id(self) -> str:
@@ -84,13 +97,16 @@ class Suite:
     controllers: tuple[tuple[str, dict], ...]  # (id, resolved controller spec)
     cases: tuple[tuple[Case, ...], ...]  # per scenario: its samples (the row once per seed, or sweep draws x seeds)
     seed: int = 0
+    imports: tuple[str, ...] = ()  # user modules the controllers need (--import, kind = "module:Class")
+    sweeps: tuple = ()  # per scenario: its sweep table as written (None without one)
 
     def runs(self) -> list[RunSpec]:
         """Every run, scenario-major, then controller, then case: a deterministic order.
 
         Paired design: every controller of a scenario runs the same cases (same spec, same seed).
         """
-        return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw)
+        return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw,
+                        self.imports)
                 for (sid, _), scases in zip(self.scenarios, self.cases) for cid, cspec in self.controllers
                 for case in scases]
 
@@ -115,17 +131,32 @@ def resolve_path(name_or_path: str) -> Path:
     return shipped[name_or_path]
 
 
-def load_suite(name_or_path: str, seeds: int | None = None) -> Suite:
-    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1."""
+def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, ...] = ()) -> Suite:
+    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1.
+
+    imports: modules to import first (e.g. ones that ``@register`` controllers). These and the
+    modules of ``kind = "module:Class"`` rows are looked up on sys.path, to which the suite file's
+    folder is appended; each run imports them again before building its controller.
+    """
     path = resolve_path(name_or_path)
+    if path not in shipped_suites().values() and str(path.resolve().parent) not in sys.path:
+        sys.path.append(str(path.resolve().parent))
+    for module in imports:
+        try:
+            importlib.import_module(module)
+        except Exception as exc:
+            raise SuiteError(f"import {module!r} (before loading {path}): {type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SuiteError(f"{path}: not valid TOML: {exc}") from None
     try:
-        return _resolve(data, path, seeds)
+        suite = _resolve(data, path, seeds)
     except (ConfigError, UnknownNameError) as exc:
         raise SuiteError(f"{path}: {exc}") from None
+    paths = [row["kind"].partition(":")[0] for row in data["controllers"] if is_path(row["kind"])]
+    return replace(suite, imports=tuple(dict.fromkeys([*imports, *paths])))
 
 
 def _fail(where: str, field: str, value, reason: str):
@@ -158,8 +189,10 @@ def _resolve(data: dict, path: Path, seeds_override: int | None) -> Suite:
     resolved = _unique_rows(data, "scenarios",
                             lambda where, row: _scenario_cases({**defaults, **row}, where, suite_seed, seeds))
     rows = _unique_rows(data, "controllers", _controller, expand=_controller_sweep)
+    _check_pairs(resolved, rows)
+    sweeps = tuple({**defaults, **row}.get("sweep") for row in data["scenarios"])
     return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
-                 tuple(cases for _, (_, cases) in resolved), suite_seed)
+                 tuple(cases for _, (_, cases) in resolved), suite_seed, sweeps=sweeps)
 
 
 def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ...]) -> tuple[dict, tuple]:
@@ -179,7 +212,7 @@ def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ..
     cases = []
     for j, draw in enumerate(draws):
         try:
-            case_spec = _scenario({**_apply_draw(base, dict(draw)), "id": row["id"]}, "")
+            case_spec = draw_spec(base, dict(draw))
         except ConfigError as exc:
             raise ConfigError(f"{where}sweep draw {j} {dict(draw)}: {exc.field}", exc.value, exc.reason) from None
         for s in seeds:
@@ -214,6 +247,9 @@ def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> 
     axes = [a for a in SWEEP_AXES if a in sweep]
     if not axes:
         _fail(where, "", sweep, f"names no axis; axes: {', '.join(SWEEP_AXES)}")
+    knots = sweep.get("knots", 1)
+    if isinstance(knots, bool) or not isinstance(knots, int) or knots < 1 or (mode == "grid" and knots != 1):
+        _fail(where, "knots", knots, "must be a positive integer (random mode; a grid's values are constants)")
     for axis in axes:
         values = sweep[axis]
         if not isinstance(values, list) or not values:
@@ -227,6 +263,8 @@ def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> 
             _fail(where, axis, values, "in random mode must be a range [lo, hi] with lo <= hi")
         if axis == "offset" and any(abs(v) >= 1 for v in values):
             _fail(where, axis, values, "is a fraction of the lane half-width: each value must lie in (-1, 1)")
+        if axis == "input_delay" and not all(isinstance(v, int) and v >= 0 for v in values):
+            _fail(where, axis, values, "must be whole numbers of steps >= 0")
     if mode == "grid":
         if "draws" in sweep:
             _fail(where, "draws", sweep["draws"], "only applies to mode = 'random'")
@@ -245,10 +283,32 @@ def _sweep_draws(sweep: dict, where: str, suite_seed: int, scenario_id: str) -> 
             values = sweep[axis]
             if axis == "reference":
                 draw.append((axis, values[int(rng.integers(len(values)))]))
+            elif axis == "input_delay":
+                draw.append((axis, int(rng.integers(values[0], values[1] + 1))))
+            elif axis in PROFILE_AXES and knots > 1:
+                draw.append((axis, tuple(float(v) for v in rng.uniform(values[0], values[1], knots))))
             else:
                 draw.append((axis, float(rng.uniform(values[0], values[1]))))
         out.append(tuple(draw))
     return out
+
+
+def draw_spec(base: dict, draw: dict) -> dict:
+    """The resolved scenario spec of one draw of a scenario row ``base`` (raw or resolved, with its id)."""
+    return _scenario({**_apply_draw(base, draw), "id": base["id"]}, "")
+
+
+def _profile(base, dv, dw) -> list:
+    """The disturbance knots with their v or w components replaced by a draw's (scalars or K values)."""
+    knots = np.array(base, dtype=float).reshape(-1, 2)
+    k = max(np.size(v) for v in (dv, dw) if v is not None)
+    if len(knots) not in (1, k):
+        raise ConfigError("disturbance", base, f"has {len(knots)} knots but the sweep draws {k}")
+    knots = np.repeat(knots, k // len(knots), axis=0)
+    for col, value in ((0, dv), (1, dw)):
+        if value is not None:
+            knots[:, col] = value
+    return knots.tolist()
 
 
 def _apply_draw(base: dict, draw: dict) -> dict:
@@ -260,8 +320,17 @@ def _apply_draw(base: dict, draw: dict) -> dict:
         spec["lane_half_width"] = draw["lane_half_width"]
     if "noise_scale" in draw:
         spec["noise_std"] = [draw["noise_scale"] * s for s in base.get("noise_std", (0.0, 0.0, 0.0))]
+    if "disturbance_v" in draw or "disturbance_w" in draw:
+        spec["disturbance"] = _profile(base.get("disturbance", (0.0, 0.0)), draw.get("disturbance_v"),
+                                       draw.get("disturbance_w"))
     if "disturbance_scale" in draw:
-        spec["disturbance"] = [draw["disturbance_scale"] * d for d in base.get("disturbance", (0.0, 0.0))]
+        spec["disturbance"] = (draw["disturbance_scale"] * np.asarray(spec.get("disturbance", (0.0, 0.0)),
+                                                                      dtype=float)).tolist()
+    if "k_v" in draw or "k_w" in draw:
+        gain = base.get("actuator_gain", (1.0, 1.0))
+        spec["actuator_gain"] = [draw.get("k_v", gain[0]), draw.get("k_w", gain[1])]
+    if "input_delay" in draw:
+        spec["input_delay"] = draw["input_delay"]
     if "offset" in draw or "heading" in draw:
         ref_spec = dict(spec["reference"])
         ref = make_reference(ref_spec.pop("kind"), **ref_spec)
@@ -358,15 +427,34 @@ def _scenario(row: dict, where: str) -> dict:
     return scenario.to_spec()
 
 
+def _check_pairs(scenarios: list, rows: list[tuple[str, dict]]) -> None:
+    """Refuse a controller row that cannot work on a scenario case (``Controller.check``).
+
+    Checked once per distinct Problem (x0, noise and disturbance are not part of it).
+    """
+    built = [controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"}) for _, spec in rows]
+    for sid, (_, cases) in scenarios:
+        distinct = {json.dumps([case.spec[k] for k in PROBLEM_KEYS], sort_keys=True): case for case in cases}
+        for case in distinct.values():
+            problem = Problem.from_scenario(Scenario.from_spec(case.spec))
+            for i, ((cid, _), ctrl) in enumerate(zip(rows, built)):
+                try:
+                    ctrl.check(problem)
+                except ConfigError as exc:
+                    draw = f", sweep draw {case.index} {dict(case.draw)}" if case.draw else ""
+                    raise ConfigError(f'controllers[{i}] (id "{cid}").{exc.field}', exc.value,
+                                      f'{exc.reason} (scenario "{sid}"{draw})') from None
+
+
 def _controller(where: str, row: dict) -> dict:
     params = {k: v for k, v in row.items() if k not in ("id", "kind")}
     kind = row.get("kind")
     if not isinstance(kind, str):
-        _fail(where, "kind", kind, "must name a registered controller (see `lanebench list`)")
+        _fail(where, "kind", kind, 'must name a registered controller (see `lanebench list`) or a "module:Class"')
     try:
         return controllers.make(kind, **params).resolved()
     except ConfigError as exc:
         raise ConfigError(where + exc.field, exc.value, exc.reason) from None
-    except UnknownNameError as exc:
-        raise ConfigError(where + "kind", kind, str(exc)) from None
+    except (UnknownNameError, PluginError) as exc:
+        raise ConfigError(where + "kind", kind, str(exc).splitlines()[0]) from None
 

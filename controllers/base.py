@@ -41,6 +41,19 @@ class NoConfig:
     """Config of a controller without parameters."""
 
 
+class _PathName:
+    """``name`` of a class the registry has not named: its import path ``module:Class``."""
+
+    def __get__(self, obj, cls) -> str:
+        return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def own_name(cls: type) -> str | None:
+    """The name a class sets itself (in its body or through the registry), or None."""
+    name = vars(cls).get("name")
+    return name if isinstance(name, str) else None
+
+
 class Controller(abc.ABC):
     """One instance per run. The engine calls, in order:
 
@@ -50,13 +63,20 @@ class Controller(abc.ABC):
     tuple of floats: cheaper than an array on the per-step path, and ``np.asarray``
     turns it into one where a controller wants that.
 
-    Subclasses set ``name`` (registry key, snake_case) and ``Config`` (a frozen
-    dataclass; required fields have no default) and implement ``update``.
-    ``default_trigger()`` gives the trigger spec used when none is configured (it may read the config).
+    Subclasses set ``Config`` (a frozen dataclass; required fields have no default) and
+    implement ``update``. ``name`` (the registry key) is set by the registry; until then it is
+    the class's ``module:Class`` path. ``check`` refuses a scenario the configuration cannot
+    work on; ``default_trigger()`` gives the trigger spec used when none is configured (it may
+    read the config).
     """
 
-    name: ClassVar[str]
+    name: ClassVar[str] = _PathName()  # type: ignore[assignment]  # a str on every class
     Config: ClassVar[type] = NoConfig
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "name" not in vars(cls):  # never inherit a registered parent's name
+            cls.name = _PathName()
 
     def __init__(self, config=None, *, trigger: dict | Trigger | None = None, **params):
         if config is not None and params:
@@ -85,8 +105,15 @@ class Controller(abc.ABC):
             out["trigger"] = self.trigger.spec()
         return out
 
+    def check(self, problem: Problem) -> None:
+        """Raise ConfigError (field, value, reason) if this configuration cannot work on ``problem``.
+
+        Called for every scenario of a suite when it is loaded, and by ``reset``.
+        """
+
     def reset(self, problem: Problem, *, seed: int) -> None:
-        """Prepare a run: store the problem, build solvers, seed the RNG. Call super().reset()."""
+        """Prepare a run: check the problem, store it, build solvers, seed the RNG. Call super().reset()."""
+        self.check(problem)
         self.problem = problem
         self.rng = np.random.default_rng(seed)
         self.trigger.reset(problem)
