@@ -7,7 +7,8 @@ Run from the repository root:
 It runs (in the process pool of ``lanebench.compare.runner``, resuming finished runs in --out) the
 parts of PLAN: the paper suite's et_adp rows over 50 seeds, the paper-factors suite (basis, gamma,
 alpha_1, alpha_2, the guard; 50 seeds), the robustness suite's et_adp rows (200 draws), the
-paper-ablations suite (10 seeds) and the paper-horizon suite (100 s and 200 s, 20 seeds); draws
+paper-ablations suite (10 seeds), the paper-horizon suite (100 s and 200 s, 20 seeds) and the
+falsifier (``lanebench falsify robustness``, CMA-ES, 40 runs per reference and row) on the two rows; draws
 Figs. 2-4 for seed 0 with `lanebench plot DIR --run ID`; and writes the Markdown report. Run ids
 hash the configuration, not the code: pass --fresh after changing the controller. Nothing in the
 report is typed by hand except the fixed prose; every number comes from the stored runs.
@@ -16,6 +17,7 @@ report is typed by hand except the fixed prose; every number comes from the stor
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import platform
@@ -471,9 +473,27 @@ def sensitivity(a: pd.DataFrame) -> str:
 
 
 # --- the document -------------------------------------------------------------------------------
+FALSIFY = ["robustness", "--controllers", *ET_ADP_ROBUST, "--budget", "40"]  # CMA-ES, seed 0, both references
+
+
 def run_all(out: Path, jobs: int | None, fresh: bool) -> None:
     for part in PLAN:
         run_suite(part.load(), out / part.folder, jobs=jobs, only=part.only, fresh=fresh)
+    # the falsifier (compare/falsify.py) over the robustness box; stored evaluations are reused
+    if lanebench(["falsify", *FALSIFY, "--out", str(out / "falsify")] + (["--jobs", str(jobs)] if jobs else [])):
+        raise SystemExit("lanebench falsify failed")
+
+
+def falsify_table(out: Path) -> str:
+    """The falsifier's best margin per (reference, controller), read from DIR/falsify/falsify.json."""
+    info = json.loads((out / "falsify" / "falsify.json").read_text())
+    rows = [[e["scenario"], f"`{e['controller']}`", e["method"], f"{e['evaluations']}", f"{e['best_margin']:.3g}",
+             "yes" if e["violated"] else "no", f"{e['evals_to_violation']}" if e["evals_to_violation"] else "–",
+             f"`{e['worst_case_suite']}`"] for e in info["results"]]
+    return (f"Command: `{info['command']}`. Objective: the run's min_margin over the robustness box (offset,\n"
+            "heading, noise and disturbance scales), minimised; negative = the lane is left.\n\n"
+            + table(["reference", "row", "method", "runs", "best margin [m]", "violated", "runs to 1st violation",
+                     "worst case (suite, in the falsify folder)"], rows))
 
 
 def figures(out: Path, doc: Path, data: dict[str, pd.DataFrame]) -> str:
@@ -544,9 +564,7 @@ towards 0 if every seed converged to the same weights.
 {htable}
 ## Falsifier
 
-Not available on this branch yet (`compare/falsify.py`, issue 11): no best-margin verdict for `et_adp_cbf` or
-`et_adp_repaired` here.
-
+{falsify_table(out)}
 ## Ablations (one choice at a time around the defaults, 10 seeds each)
 
 {ablation_table(data['ablations'])}
