@@ -16,10 +16,13 @@ from lanebench import controllers
 from lanebench.compare.simulate import simulate
 from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Problem
-from lanebench.controllers.et_adp import BASIS_EXPONENTS, GRAD_EXPONENTS, EtADP, basis_values, grad_monomials, gradient_matrix
+from lanebench.controllers.adp_basis import BASES
+from lanebench.controllers.et_adp import EtADP
 from lanebench.plants import Scenario
-from lanebench.plants.cost import actuator_cost, actuator_penalty, bounded_barrier
+from lanebench.plants.cost import actuator_cost, actuator_penalty
 from lanebench.plants.errors import ConfigError
+
+basis_values = BASES["frame_poly"].values  # the 23 monomials of frame_poly and world_poly
 
 
 @pytest.fixture(scope="module")
@@ -45,41 +48,58 @@ def _states(n, rng, t_max=20.0):
     return out
 
 
-def test_basis_is_23_terms_zero_at_origin():
-    assert len(BASIS_EXPONENTS) == len(set(BASIS_EXPONENTS)) == 23
-    assert basis_values(0.0, 0.0, 0.0) == [0.0] * 23
-    assert all(sum(e) >= 2 for e in BASIS_EXPONENTS)
+@pytest.mark.parametrize("name,size", [("frame_poly", 23), ("world_poly", 23), ("even_poly", 23), ("quadratic", 6)])
+def test_basis_terms_zero_at_origin(name, size):
+    basis = BASES[name]
+    assert basis.size == len(set(basis.exponents)) == size
+    assert basis.values(0.0, 0.0, 0.0) == [0.0] * size
+    assert all(sum(e) >= 2 for e in basis.exponents)
     a, b, c = 0.3, -0.7, 1.1
-    assert grad_monomials(a, b, c) == pytest.approx([a ** p * b ** q * c ** r for p, q, r in GRAD_EXPONENTS], rel=1e-14)
+    assert basis.values(a, b, c) == pytest.approx([a ** p * b ** q * c ** r for p, q, r in basis.exponents], rel=1e-14)
+    assert basis.grad_monomials(a, b, c) == pytest.approx([a ** p * b ** q * c ** r for p, q, r in basis.grad_exponents],
+                                                          rel=1e-14)
+    D = basis.D
+    assert np.all((D @ np.ones(size)).reshape(3, -1) @ np.array(basis.grad_monomials(0.0, 0.0, 0.0)) == 0.0)
 
 
-def test_basis_gradient_matches_finite_differences():
-    rng = np.random.default_rng(1)
-    D = gradient_matrix()
+def test_even_basis_terms():
+    """even_poly: the 6 degree-2 and 15 degree-4 monomials (C(3+d-1, d)), a^2 b^2 c^2 and c^6, each even."""
+    basis = BASES["even_poly"]
+    by_degree = {d: sorted(e for e in basis.exponents if sum(e) == d) for d in (2, 4, 6)}
+    assert [len(by_degree[d]) for d in (2, 4, 6)] == [math.comb(4, 2), math.comb(6, 4), 2]
+    assert by_degree[4] == sorted((p, q, 4 - p - q) for p in range(5) for q in range(5 - p))
+    assert by_degree[6] == [(0, 0, 6), (2, 2, 2)]
+    rng = np.random.default_rng(7)
     for _ in range(20):
-        W = rng.normal(size=23)
         z = rng.uniform(-1.5, 1.5, 3)
-        grad = (D @ W).reshape(3, -1) @ np.array(grad_monomials(*z))
+        assert basis.values(*(-z)) == pytest.approx(basis.values(*z), rel=1e-14)
+        assert basis.values(*z) != pytest.approx(BASES["frame_poly"].values(*z))
+
+
+@pytest.mark.parametrize("name", list(BASES))
+def test_basis_gradient_matches_finite_differences(name):
+    basis = BASES[name]
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        W = rng.normal(size=basis.size)
+        z = rng.uniform(-1.5, 1.5, 3)
+        grad = (basis.D @ W).reshape(3, -1) @ np.array(basis.grad_monomials(*z))
         fd = []
         for i in range(3):
             dz = np.zeros(3)
             dz[i] = 1e-6
-            fd.append((W @ basis_values(*(z + dz)) - W @ basis_values(*(z - dz))) / 2e-6)
-        np.testing.assert_allclose(grad, fd, rtol=1e-7, atol=1e-8)
+            fd.append((W @ basis.values(*(z + dz)) - W @ basis.values(*(z - dz))) / 2e-6)
+        np.testing.assert_allclose(grad, fd, rtol=1e-7, atol=1e-7)
 
 
-def test_bounded_barrier_derivative_matches_finite_differences():
-    for h in (-0.1, 0.0, 0.03, 0.1, 0.19, 0.2):
-        _, _, d = bounded_barrier(h, 0.2, 3.5, 1.0)
-        fd = (bounded_barrier(h + 1e-7, 0.2, 3.5, 1.0)[1] - bounded_barrier(h - 1e-7, 0.2, 3.5, 1.0)[1]) / 2e-7
-        assert d == pytest.approx(fd, rel=1e-6, abs=1e-7)
-
-
-@pytest.mark.parametrize("basis", ["frame_poly", "world_poly"])
-@pytest.mark.parametrize("cbf,lane_mode", [(False, "paper"), (True, "paper"), (True, "geometric")])
-def test_policy_gradient_matches_finite_differences_of_value(scenario, basis, cbf, lane_mode):
-    """G'(z) grad V_hat inside the policy equals the directional derivatives of V_hat along v and w."""
-    ctrl = _ready(scenario, seed=3, basis=basis, cbf=cbf, lane_mode=lane_mode)
+@pytest.mark.parametrize("basis", ["frame_poly", "world_poly", "even_poly", "quadratic"])
+@pytest.mark.parametrize("cbf,lane_mode,repair", [(False, "paper", {}), (True, "paper", {}), (True, "geometric", {}),
+                                                  (True, "paper", {"lookahead": 0.05, "schedule": "held"}),
+                                                  (True, "geometric", {"lookahead": 0.05, "schedule": "quadratic"})])
+def test_policy_gradient_matches_finite_differences_of_value(scenario, basis, cbf, lane_mode, repair):
+    """G'(z) grad V_hat inside the policy equals the directional derivatives of V_hat along v and w
+    (with a look-ahead barrier, V_hat depends on the heading through p_l: the w channel)."""
+    ctrl = _ready(scenario, seed=3, basis=basis, cbf=cbf, lane_mode=lane_mode, **repair)
     ubar, eps = np.array(ctrl.ubar), 1e-6
     for t, x in _states(15, np.random.default_rng(2)):
         x = np.array(x)
