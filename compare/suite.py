@@ -219,7 +219,9 @@ def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_lar
     seeds_field = "--seeds" if seeds_override is not None else "seeds"
     seeds = seeds_override if seeds_override is not None else data.get("seeds", 1)
     n_seeds = len(seeds) if isinstance(seeds, list) else _count(seeds) or 1
-    n_ctrl = len(data["controllers"]) if isinstance(data.get("controllers"), list) else 1
+    n_ctrl = sum(math.prod(len(v) for v in r["sweep"].values() if isinstance(v, list))
+                 if isinstance(r, dict) and isinstance(r.get("sweep"), dict) else 1
+                 for r in data["controllers"]) if isinstance(data.get("controllers"), list) else 1
     rows = [r for r in data.get("scenarios", []) if isinstance(r, dict)] if isinstance(data.get("scenarios"), list) else []
     runs = max_steps = total = 0
     biggest = (0, "", None, 0)  # (cases, field, value, steps) of the row with the most cases

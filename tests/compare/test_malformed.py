@@ -195,6 +195,10 @@ CASES = {
     "x0_position_1e12": Case(GOOD.replace("x0 = [1.1, 0.2, 0.0]", "x0 = [1e12, 0.2, 0.0]\nallow_outside_start = true"), [],
                              ".x0' = [1000000000000.0, 0.2, 0.0]"),
     **{f"edit{i:03d}_{named}": Case(GOOD.replace(old, new, 1), [], named) for i, (old, new, named) in enumerate(SUBS)},
+    "controller_sweep_absurd": Case(GOOD.replace("seeds = 1", "seeds = 100").replace(
+        'id = "lqr"\nkind = "lqr"\n', 'id = "lqr"\nkind = "lqr"\nsweep = { Q = [%s], R = [%s] }\n' % (
+            ", ".join(["[[1, 0, 0], [0, 1, 0], [0, 0, 1]]"] * 40), ", ".join(["[[1, 0], [0, 1]]"] * 40))), [],
+        "'seeds' = 100: makes the work 160100 runs"),  # (40 x 40 + 1) controllers x 100 seeds
     "grid_absurd": Case(with_sweep("{ heading = [%s], offset = [%s] }" % (", ".join(["0.1"] * 400),
                                                                            ", ".join(["0.0"] * 400))), [],
                         "sweep' = 'grid'"),  # 160000 cases x 2 controllers
