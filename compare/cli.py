@@ -161,7 +161,8 @@ def cmd_run(args) -> int:
     with folder_lock(out, f"lanebench run {args.suite}"):  # before invocation.json is written
         if not args.mix:
             check_mixing(out, suite.name)
-        record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports)
+        record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports,
+                          mix=args.mix)
         records = _interruptible(out, lambda bar: run_suite(
             suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
             notify=lambda line: print(f"lanebench: {line}", file=sys.stderr), mix=args.mix))

@@ -18,27 +18,35 @@ import pandas as pd
 
 from lanebench.compare import falsify, plots, stats
 from lanebench.compare.metrics import METRIC
-from lanebench.compare.store import INVOCATION, atomic_write, read_runs
+from lanebench.compare.store import atomic_write, invocations, read_runs
 from lanebench.compare.tables import load_summary, render
 
-def reproduce_command(out: Path, suite_name: str) -> str:
-    """The ``lanebench run`` command that reproduces the results in ``out`` (into the same folder).
+def reproduce_commands(out: Path, suite_name: str) -> list[str]:
+    """The ``lanebench run`` commands that reproduce the results in ``out`` (into the same folder): one per
+    distinct recorded invocation, oldest first, so folders filled by several runs (``--only`` subsets,
+    ``--mix``) are reproduced row by row.
 
-    Without DIR/invocation.json (results written through the API, not ``lanebench run``) the suite
+    Without a recorded invocation (results written through the API, not ``lanebench run``) the suite
     is named by ``suite_name``, which ``lanebench run`` resolves for shipped suites.
     """
-    path = Path(out) / INVOCATION
-    if not path.is_file():
-        return f"lanebench run {shlex.quote(suite_name)} --out {shlex.quote(str(out))}"
-    info = json.loads(path.read_text())
-    cmd = ["lanebench", "run", info["suite"], "--out", str(out)]
-    if info.get("seeds"):
-        cmd += ["--seeds", str(info["seeds"])]
-    for module in info.get("imports") or ():
-        cmd += ["--import", module]
-    if info.get("only"):
-        cmd += ["--only", *info["only"]]
-    return " ".join(shlex.quote(c) for c in cmd)
+    found = invocations(out)
+    if not found:
+        return [f"lanebench run {shlex.quote(suite_name)} --out {shlex.quote(str(out))}"]
+    commands = []
+    for info in found:
+        cmd = ["lanebench", "run", info["suite"], "--out", str(out)]
+        if info.get("seeds"):
+            cmd += ["--seeds", str(info["seeds"])]
+        for module in info.get("imports") or ():
+            cmd += ["--import", module]
+        if info.get("mix"):
+            cmd += ["--mix"]
+        if info.get("only"):
+            cmd += ["--only", *info["only"]]
+        line = " ".join(shlex.quote(c) for c in cmd)
+        if line not in commands:
+            commands.append(line)
+    return commands
 
 
 def _provenance(out: Path) -> list[str]:
@@ -61,11 +69,12 @@ def _provenance(out: Path) -> list[str]:
     for v, n in versions.most_common():
         lines.append(f"- versions ({n} runs): " + ", ".join(f"{k} {x}" for k, x in json.loads(v).items()))
     lines += [f"- platform ({n} runs): {p}" for p, n in platforms.most_common()]
-    inv = Path(out) / INVOCATION
-    if inv.is_file():
-        info = json.loads(inv.read_text())
-        lines.append(f"- suite file `{info['suite']}`, SHA-256 `{info['suite_sha256']}` (copy: `suite.toml`), "
-                     f"last run started {info['time_utc']}")
+    seen = {}
+    for info in invocations(out):  # each suite file once, with its last start
+        seen[(info["suite"], info["suite_sha256"])] = info["time_utc"]
+    for (suite, digest), started in seen.items():
+        lines.append(f"- suite file `{suite}`, SHA-256 `{digest}` (copy: `suites/{digest[:16]}.toml`), "
+                     f"last run started {started}")
     return lines
 
 
@@ -116,7 +125,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     for folder in (out, out / "falsify"):  # `lanebench falsify` writes into DIR/falsify by default
         lines += falsify.report_lines(folder, dest.parent)
     lines += ["## Provenance", "", *_provenance(out), "", "## Reproduce", "", "```sh",
-              reproduce_command(out, str(summary["suite"].iloc[0])), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
+              *reproduce_commands(out, str(summary["suite"].iloc[0])), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
               "```", "",
               "Run results depend only on the suite (its runs' seeds derive from the suite seed and each run's "
               "index), not on `--jobs` or `--dask`; timing metrics are the exception.", ""]

@@ -224,17 +224,48 @@ def write_summary(out: Path, records: list[dict]) -> Path:
 
 
 INVOCATION = "invocation.json"
+INVOCATIONS = "invocations.jsonl"
 
 
-def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool, imports=()) -> None:
-    """Write DIR/invocation.json and DIR/suite.toml for the report (called by ``lanebench run``)."""
+def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool, imports=(),
+                      mix: bool = False) -> None:
+    """Write DIR/invocation.json (the last invocation), DIR/suite.toml (its suite) and a copy of the suite
+    under DIR/suites/<SHA-256 prefix>.toml, and append the invocation to DIR/invocations.jsonl, for the
+    report (called by ``lanebench run``)."""
     out = Path(out)
     text = Path(suite_path).read_bytes()
+    digest = hashlib.sha256(text).hexdigest()
     atomic_write(out / "suite.toml", text)
-    info = {"suite": str(suite_path), "suite_sha256": hashlib.sha256(text).hexdigest(), "seeds": seeds,
-            "only": list(only) if only else None, "fresh": fresh, "imports": list(imports),
+    atomic_write(out / "suites" / f"{digest[:16]}.toml", text)
+    info = {"suite": str(suite_path), "suite_sha256": digest, "seeds": seeds,
+            "only": list(only) if only else None, "fresh": fresh, "imports": list(imports), "mix": mix,
             "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
+    with open(out / INVOCATIONS, "a", encoding="utf-8") as fh:  # every invocation, one JSON line each
+        fh.write(json.dumps(info, sort_keys=True) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def invocations(out: Path) -> list[dict]:
+    """Every recorded ``lanebench run`` into DIR, oldest first (the last one alone for folders written
+    before DIR/invocations.jsonl existed; none for folders written through the API)."""
+    out = Path(out)
+    path = out / INVOCATIONS
+    if path.is_file():
+        found = []
+        for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+            try:
+                info = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a kill: that invocation also wrote invocation.json
+            if isinstance(info, dict) and "suite" in info:
+                found.append(info)
+        if found:
+            return found
+    if (out / INVOCATION).is_file():
+        return [json.loads((out / INVOCATION).read_text())]
+    return []
 
 
 def load_trace(out: Path, run_id: str, record: dict | None = None) -> dict[str, np.ndarray]:

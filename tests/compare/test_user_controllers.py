@@ -79,9 +79,9 @@ def test_register_and_the_import_option_reach_spawned_workers(project):
     assert proc.returncode == 0, proc.stderr
     rec = records(cwd / "out")["mine"]
     assert rec["status"] == "ok" and rec["controller"]["kind"] == "my_tracker" and rec["metrics"]["updates"] == 1000
-    from lanebench.compare.report import reproduce_command
+    from lanebench.compare.report import reproduce_commands
     assert json.loads((cwd / "out" / "invocation.json").read_text())["imports"] == ["my_ctrl"]
-    assert "--import my_ctrl" in reproduce_command(cwd / "out", "s")
+    assert "--import my_ctrl" in reproduce_commands(cwd / "out", "s")[-1]
     proc = lanebench("run", proj / "s.toml", "--import", "no_such_module_xyz", cwd=cwd)
     assert proc.returncode == 2 and "no_such_module_xyz" in proc.stderr and "Traceback" not in proc.stderr
 
