@@ -90,6 +90,9 @@ class Controller(abc.ABC):
         if default is None and trigger is not None:
             raise ConfigError("trigger", trigger, f"is not used: {self.name} decides its own updates with this config")
         self.trigger = make_trigger(trigger if trigger is not None else default if default is not None else EveryStep())
+        if hasattr(self.trigger, "bind") and not callable(getattr(self, "condition", None)):
+            raise ConfigError("trigger.kind", self.trigger.kind, f"needs a safety filter's CBF condition to bind "
+                              f"(a cbf_qp row); {self.name} has none")
 
     def default_trigger(self) -> dict | None:
         """The trigger spec when none is configured (``self.config`` is set): every step by default.

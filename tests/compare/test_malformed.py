@@ -155,6 +155,7 @@ SUBS = [
     (C2, 'kind = "lqr"\ntrigger = 20', "trigger"),
     (C2, 'kind = "lqr"\ntrigger = { rate_hz = 20 }', "trigger"),
     (C2, 'kind = "lqr"\ntrigger = { kind = "state_error", sigma = -1, eps = 0.01 }', "sigma"),
+    (C2, 'kind = "lqr"\ntrigger = { kind = "safety_event" }', "trigger.kind' = 'safety_event': needs a safety filter"),
     ('[scenario_defaults]', 'scenario_defaults = 1\n[x]', "scenario_defaults"),
     ('[scenario_defaults]', '[scenario_defaults]\nid = "d"', "id"),
     ('[scenario_defaults]', '[scenario_defaults]\ncolour = 1', "colour"),

@@ -18,6 +18,7 @@ from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Problem
 from lanebench.controllers.cbf_qp import OSQPCore, QPDataError, QpsolversCore
 from lanebench.controllers.registry import _REGISTERED
+from lanebench.controllers.triggers import SafetyEvent
 from lanebench.plants import Circle, ConfigError, Ellipse, FigureEight, Limits, Scenario, Sine
 
 PAPER = Scenario.from_spec(load_suite("paper").scenarios[0][1])
@@ -460,9 +461,9 @@ def test_safety_event_inter_event_times_match_the_hand_computed_sequence():
 
 
 def test_safety_event_needs_a_filter():
-    sc = Scenario.from_spec({**load_suite("paper").scenarios[0][1], "horizon": 0.01})
-    trace = simulate(controllers.make("lqr", trigger={"kind": "safety_event"}), sc, seed=0)
-    assert trace.status == "error" and "needs a cbf_qp filter" in trace.message
+    with pytest.raises(ConfigError, match="needs a safety filter's CBF condition"):
+        controllers.make("lqr", trigger={"kind": "safety_event"})
+    assert isinstance(controllers.make("cbf_qp", trigger={"kind": "safety_event"}).trigger, SafetyEvent)
 
 
 @pytest.mark.parametrize("suite", ["paper", "robustness"])
