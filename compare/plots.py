@@ -9,7 +9,8 @@ A suite (reads DIR/summary.csv and the traces):
   margin      lateral margin r_hw - |d| (geometric lane) over time per controller: median and
               the 10-90 % band over the runs, one panel per scenario.
   pareto      median updates vs median J_quad per (scenario, controller), coloured by violation rate.
-Each figure is written as PNG and PDF; the functions return the paths written.
+Each figure is written as PNG and PDF; the functions return the paths written. Every file is saved
+under the shipped style styles/lanebench.mplstyle (TrueType fonts in PDF/PS, never Type 3).
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ FORMATS = ("png", "pdf")
 BOUNDARY_POINTS = 2000  # samples of the centreline and its boundaries
 MARGIN_POINTS = 400  # time samples of the margin curves (traces are decimated to this)
 BAND = (10, 90)  # percentiles of the margin band
+STYLES = Path(__file__).parent / "styles"
+BASE_STYLE = STYLES / "lanebench.mplstyle"
 
 
 def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
@@ -54,10 +57,11 @@ def save(fig, stem: Path, formats=FORMATS) -> list[Path]:
     """Write ``fig`` as stem.<fmt> for each format, close it, return the paths."""
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = []
-    for fmt in formats:
-        path = stem.with_suffix(f".{fmt}")
-        fig.savefig(path, dpi=150, bbox_inches="tight")
-        paths.append(path)
+    with plt.style.context(BASE_STYLE):  # font embedding is read when the file is written
+        for fmt in formats:
+            path = stem.with_suffix(f".{fmt}")
+            fig.savefig(path, dpi=150, bbox_inches="tight")
+            paths.append(path)
     plt.close(fig)
     return paths
 

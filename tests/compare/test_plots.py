@@ -1,6 +1,7 @@
 """Figures: files are written (PNG and PDF) and the axes carry the expected labels."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -91,3 +92,40 @@ def test_unknown_run_is_an_error(results):
     from lanebench.plants.errors import LanebenchError
     with pytest.raises(LanebenchError, match="no run 'nope'"):
         plots.plot_run(out, "nope")
+
+
+def pdf_font_subtypes(path) -> set[bytes]:
+    """The /Subtype of every font object in a PDF (matplotlib writes them uncompressed)."""
+    objects = re.split(rb"\bendobj\b", path.read_bytes())
+    return {m.group(1) for obj in objects if re.search(rb"/Type\s*/Font\b", obj)
+            for m in [re.search(rb"/Subtype\s*/(\w+)", obj)] if m}
+
+
+def test_pdf_font_scan_sees_type3(tmp_path):
+    """The scan itself: matplotlib's default (fonttype 3) is seen as Type3, 42 as TrueType-based."""
+    import matplotlib.pyplot as plt
+    for fonttype, expected in ((3, b"Type3"), (42, None)):
+        with plt.rc_context({"pdf.fonttype": fonttype}):
+            fig, ax = plt.subplots()
+            ax.set_xlabel("x [m] θ")
+            fig.savefig(tmp_path / f"f{fonttype}.pdf")
+            plt.close(fig)
+        found = pdf_font_subtypes(tmp_path / f"f{fonttype}.pdf")
+        assert (expected in found) if expected else (found and b"Type3" not in found)
+
+
+def test_every_written_pdf_embeds_truetype(results, tmp_path):
+    """Run, suite and falsify-convergence figures: fonts are TrueType (Type 42), no Type 3."""
+    from lanebench.compare.falsify import Search, convergence_figure
+    out, records = results
+    written = plots.plot_run(out, records[0]["run_id"], tmp_path / "run") + plots.plot_suite(
+        out, load_summary(out), tmp_path / "suite")
+    search = Search("ellipse", "lqr", "random", 0, 3, run_ids=["a", "b", "c"], margins=[0.1, -0.02, 0.05],
+                    draws=[{}, {}, {}])
+    written += plots.save(convergence_figure(search), tmp_path / "falsify")
+    pdfs = [p for p in written if p.suffix == ".pdf"]
+    assert len(pdfs) == 6
+    for p in pdfs:
+        subtypes = pdf_font_subtypes(p)
+        assert subtypes and b"Type3" not in subtypes, (p.name, subtypes)
+        assert subtypes <= {b"TrueType", b"Type0", b"CIDFontType2"}, (p.name, subtypes)
