@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("--run", metavar="ID", help="one run id: its trajectory, states and events figures")
     plot.add_argument("--dest", type=Path, help="output folder (default: DIR/figures[/ID])")
     plot.add_argument("--format", nargs="+", choices=("png", "pdf"), default=["png", "pdf"])
+    plot.add_argument("--style", default="default", help="default, or paper: 8 pt text, single column "
+                      "wide (3.5 in; double, 7.16 in, for panels side by side), no titles")
+    plot.add_argument("--width", metavar="IN", help="figure width: single (3.5 in), double (7.16 in) or inches")
     return p
 
 
@@ -221,10 +224,11 @@ def cmd_report(args) -> int:
 def cmd_plot(args) -> int:
     from lanebench.compare import plots
     from lanebench.compare.tables import load_summary
+    look = plots.Look(args.style, plots.width_arg(args.width) if args.width else None)
     if args.run:
-        paths = plots.plot_run(args.dir, args.run, args.dest, tuple(args.format))
+        paths = plots.plot_run(args.dir, args.run, args.dest, tuple(args.format), look)
     else:
-        paths = plots.plot_suite(args.dir, load_summary(args.dir), args.dest, tuple(args.format))
+        paths = plots.plot_suite(args.dir, load_summary(args.dir), args.dest, tuple(args.format), look)
     for path in paths:
         print(path)
     return 0

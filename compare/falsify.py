@@ -424,7 +424,8 @@ def write_outputs(suite: Suite, searches: list[Search], out: Path, command: str)
         rerun = load_suite(str(path), imports=suite.imports).runs()[0].run_id
         if rerun != search.run_ids[search.best]:
             raise LanebenchError(f"{path}: reruns as run {rerun}, not the worst run {search.run_ids[search.best]}")
-        figures = plots.save(convergence_figure(search), out / "figures" / f"falsify_{_stem(search)}")
+        with plots.Look().context():
+            figures = plots.save(convergence_figure(search), out / "figures" / f"falsify_{_stem(search)}")
         written += [path, *figures]
         entries.append({"scenario": search.scenario_id, "controller": search.controller_id, "method": search.method,
                         "seed": search.seed, "budget": search.budget, "evaluations": search.evaluations,

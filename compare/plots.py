@@ -10,13 +10,17 @@ A suite (reads DIR/summary.csv and the traces):
               the 10-90 % band over the runs, one panel per scenario.
   pareto      median updates vs median J_quad per (scenario, controller), coloured by violation rate.
 Each figure is written as PNG and PDF; the functions return the paths written. Every file is saved
-under the shipped style styles/lanebench.mplstyle (TrueType fonts in PDF/PS, never Type 3).
+under the shipped style styles/lanebench.mplstyle (TrueType fonts in PDF/PS, never Type 3). A ``Look``
+picks the style (styles/default.mplstyle or styles/paper.mplstyle: 8 pt text, single column 3.5 in or
+double 7.16 in wide, no titles: the caption says what a figure shows) and the width.
 """
 
 from __future__ import annotations
 
 import json
 import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -38,6 +42,57 @@ MARGIN_POINTS = 400  # time samples of the margin curves (traces are decimated t
 BAND = (10, 90)  # percentiles of the margin band
 STYLES = Path(__file__).parent / "styles"
 BASE_STYLE = STYLES / "lanebench.mplstyle"
+STYLE_NAMES = ("default", "paper")
+WIDTHS = {"single": 3.5, "double": 7.16}  # [in] a two-column page's column and text width
+
+
+@dataclass(frozen=True)
+class Look:
+    """How figures look: ``style`` (default or paper) and ``width`` [in] (None: the figure's own for
+    default; single column, or double for figures with panels side by side, for paper)."""
+
+    style: str = "default"
+    width: float | None = None
+
+    def __post_init__(self):
+        if self.style not in STYLE_NAMES:
+            raise LanebenchError(f"--style: {self.style!r} is not one of {', '.join(STYLE_NAMES)}")
+        if self.width is not None and not (self.width > 0 and np.isfinite(self.width)):
+            raise LanebenchError(f"--width: must be a positive number of inches, got {self.width}")
+
+    @property
+    def paper(self) -> bool:
+        return self.style == "paper"
+
+    @contextmanager
+    def context(self):
+        """The base style and this style, for making and saving figures."""
+        with plt.style.context([BASE_STYLE, STYLES / f"{self.style}.mplstyle"]):
+            yield
+
+    def figsize(self, width: float, height: float, across: int = 1) -> tuple[float, float]:
+        """The figure size [in] for a figure designed at width x height, ``across`` panels side by side;
+        a changed width keeps the aspect ratio."""
+        w = self.width or ((WIDTHS["single"] if across == 1 else WIDTHS["double"]) if self.paper else width)
+        return w, height * w / width
+
+    def title(self, ax, text: str, panel: bool = False) -> None:
+        """A title (default style); in paper style none, or a small label in the corner for one of
+        several panels (``panel``) so they stay apart."""
+        if not self.paper:
+            ax.set_title(text)
+        elif panel:
+            ax.text(0.01, 0.98, text, transform=ax.transAxes, va="top", ha="left", fontsize="small")
+
+
+def width_arg(text: str) -> float:
+    """--width: ``single``, ``double`` or inches."""
+    if text in WIDTHS:
+        return WIDTHS[text]
+    try:
+        return float(text)
+    except ValueError:
+        raise LanebenchError(f"--width: {text!r} is not single, double or a number of inches") from None
 
 
 def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
@@ -60,7 +115,7 @@ def save(fig, stem: Path, formats=FORMATS) -> list[Path]:
     with plt.style.context(BASE_STYLE):  # font embedding is read when the file is written
         for fmt in formats:
             path = stem.with_suffix(f".{fmt}")
-            fig.savefig(path, dpi=150, bbox_inches="tight")
+            fig.savefig(path, bbox_inches="tight")
             paths.append(path)
     plt.close(fig)
     return paths
@@ -77,7 +132,7 @@ def lane_boundaries(reference, half_width: float, s: np.ndarray):
     return c, c + half_width * normal, c - half_width * normal
 
 
-def trajectory_figure(record: dict, trace: dict):
+def trajectory_figure(record: dict, trace: dict, look: Look = Look()):
     """Fig. 2: the robot's path in the lane."""
     scenario = Scenario.from_spec(record["scenario"])
     ref = scenario.reference
@@ -85,7 +140,7 @@ def trajectory_figure(record: dict, trace: dict):
     span = min(t_end, ref.period) if ref.closed else t_end
     s = np.linspace(0.0, span if span > 0 else ref.period, BOUNDARY_POINTS)
     c, left, right = lane_boundaries(ref, scenario.lane_half_width, s)
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    fig, ax = plt.subplots(figsize=look.figsize(5.5, 5))
     ax.plot(c[:, 0], c[:, 1], "--", color="0.5", lw=1, label="reference (centreline)")
     ax.plot(left[:, 0], left[:, 1], "k-", lw=1.2, label=f"lane boundary (r_hw = {scenario.lane_half_width:g} m)")
     ax.plot(right[:, 0], right[:, 1], "k-", lw=1.2)
@@ -95,37 +150,37 @@ def trajectory_figure(record: dict, trace: dict):
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(_title(record))
-    ax.legend(loc="best", fontsize=8)
+    look.title(ax, _title(record))
+    ax.legend(loc="best")
     return fig
 
 
-def states_figure(record: dict, trace: dict):
+def states_figure(record: dict, trace: dict, look: Look = Look()):
     """Fig. 3: the states and their references over time."""
     t, x, xr = trace["t"], trace["x"], trace["x_ref"]
-    fig, axes = plt.subplots(3, 1, figsize=(6, 6), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=look.figsize(6, 6), sharex=True)
     for i, (ax, label) in enumerate(zip(axes, ("x [m]", "y [m]", "θ [rad]"))):
         ax.plot(t, x[:, i], color="C0", lw=1.2, label="robot")
         ax.plot(t, xr[:, i], "--", color="C1", lw=1.2, label="reference")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
-    axes[0].set_title(_title(record))
+    axes[0].legend(loc="best")
+    look.title(axes[0], _title(record))
     axes[-1].set_xlabel("t [s]")
     return fig
 
 
-def events_figure(record: dict, trace: dict):
+def events_figure(record: dict, trace: dict, look: Look = Look()):
     """Fig. 4: (a) cumulative number of control updates, (b) inter-event intervals."""
     t, updated = trace["t"], trace["updated"].astype(bool)
     steps = len(updated)
     t_upd = t[:steps][updated]
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=look.figsize(6, 5), sharex=True)
     top.step(t[:steps], np.cumsum(updated), where="post", color="C0", lw=1.2,
              label=f"{int(updated.sum())} updates of {steps} steps")
     top.set_ylabel("cumulative updates")
-    top.legend(loc="upper left", fontsize=8)
-    top.set_title(_title(record))
+    top.legend(loc="upper left")
+    look.title(top, _title(record))
     gaps = np.diff(t_upd)
     if len(gaps):
         bottom.plot(t_upd[1:], gaps, ".", color="C0", ms=3)
@@ -140,13 +195,14 @@ def events_figure(record: dict, trace: dict):
 RUN_FIGURES = {"trajectory": trajectory_figure, "states": states_figure, "events": events_figure}
 
 
-def plot_run(out: Path, run_id: str, dest: Path | None = None, formats=FORMATS) -> list[Path]:
+def plot_run(out: Path, run_id: str, dest: Path | None = None, formats=FORMATS, look: Look = Look()) -> list[Path]:
     """Figs. 2-4 of one run into ``dest`` (default DIR/figures/<run_id>/)."""
     record, trace = load_run(out, run_id)
     dest = Path(dest) if dest else Path(out) / "figures" / run_id
     paths = []
-    for name, make in RUN_FIGURES.items():
-        paths += save(make(record, trace), dest / name, formats)
+    with look.context():
+        for name, make in RUN_FIGURES.items():
+            paths += save(make(record, trace, look), dest / name, formats)
     return paths
 
 
@@ -178,14 +234,14 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
     return {key: (grid, np.array(rows)) for key, (grid, rows) in curves.items()}
 
 
-def margin_figure(out: Path, summary: pd.DataFrame):
+def margin_figure(out: Path, summary: pd.DataFrame, look: Look = Look()):
     """Lateral margin over time per controller: median and 10-90 % band, one panel per scenario."""
     curves = margin_curves(out, summary)
     scenarios = list(dict.fromkeys(k[0] for k in curves))
     if not scenarios:
         raise LanebenchError(f"{out}: no stored traces to plot")
     controllers_ = list(dict.fromkeys(k[1] for k in curves))
-    fig, axes = plt.subplots(len(scenarios), 1, figsize=(7, 2.8 * len(scenarios)), squeeze=False,
+    fig, axes = plt.subplots(len(scenarios), 1, figsize=look.figsize(7, 2.8 * len(scenarios)), squeeze=False,
                              layout="constrained")
     for ax, scenario in zip(axes[:, 0], scenarios):
         for i, controller in enumerate(controllers_):
@@ -200,14 +256,15 @@ def margin_figure(out: Path, summary: pd.DataFrame):
             ax.fill_between(t, lo, hi, color=f"C{i}", alpha=0.2, lw=0)
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_ylabel("lateral margin [m]")
-        ax.set_title(f"{scenario}: median and {BAND[0]}-{BAND[1]} % band", fontsize=9)
+        look.title(ax, scenario if look.paper else f"{scenario}: median and {BAND[0]}-{BAND[1]} % band",
+                   panel=len(scenarios) > 1)
         ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=7)
+        ax.legend(loc="best", fontsize="small")
     axes[-1, 0].set_xlabel("t [s]")
     return fig
 
 
-def pareto_figure(summary: pd.DataFrame):
+def pareto_figure(summary: pd.DataFrame, look: Look = Look()):
     """Median updates vs median J_quad per controller, one panel per scenario, coloured by violation rate.
 
     An axis is logarithmic when its values span more than a decade.
@@ -220,27 +277,30 @@ def pareto_figure(summary: pd.DataFrame):
     if not rows:
         raise LanebenchError("no finished runs to plot")
     scen = list(dict.fromkeys(r[0] for r in rows))
-    fig, axes = plt.subplots(1, len(scen), figsize=(5 * len(scen) + 1, 4.5), squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(1, len(scen), figsize=look.figsize(5 * len(scen) + 1, 4.5, across=len(scen)),
+                             squeeze=False, layout="constrained")
     sc = None
     for ax, scenario in zip(axes[0], scen):
         mine = [r for r in rows if r[0] == scenario]
         for i, (_, controller, upd, jq, viol) in enumerate(mine):
             sc = ax.scatter(upd, jq, c=[viol], cmap="RdYlGn_r", vmin=0.0, vmax=1.0, s=60, edgecolors="k")
-            ax.annotate(controller, (upd, jq), fontsize=7, xytext=(5, 4 - 9 * (i % 3)), textcoords="offset points")
+            ax.annotate(controller, (upd, jq), fontsize="small", xytext=(5, 4 - 9 * (i % 3)), textcoords="offset points")
         for axis, values in ((ax.set_xscale, [r[2] for r in mine]), (ax.set_yscale, [r[3] for r in mine])):
             v = np.array([x for x in values if np.isfinite(x) and x > 0])
             if len(v) and v.max() > 10 * v.min():
                 axis("log")
         ax.set_xlabel(f"{METRIC['updates'].header} (median)")
         ax.set_ylabel(f"{METRIC['J_quad'].header} (median)")
-        ax.set_title(scenario, fontsize=9)
+        look.title(ax, scenario, panel=len(scen) > 1)
         ax.grid(alpha=0.3, which="both")
     fig.colorbar(sc, ax=axes[0].tolist(), label="violation rate")
     return fig
 
 
-def plot_suite(out: Path, summary: pd.DataFrame, dest: Path | None = None, formats=FORMATS) -> list[Path]:
+def plot_suite(out: Path, summary: pd.DataFrame, dest: Path | None = None, formats=FORMATS,
+               look: Look = Look()) -> list[Path]:
     """The suite figures (margin, pareto) into ``dest`` (default DIR/figures/)."""
     dest = Path(dest) if dest else Path(out) / "figures"
-    return save(margin_figure(out, summary), dest / "margin", formats) + save(pareto_figure(summary),
-                                                                              dest / "pareto", formats)
+    with look.context():
+        return (save(margin_figure(out, summary, look), dest / "margin", formats)
+                + save(pareto_figure(summary, look), dest / "pareto", formats))

@@ -129,3 +129,37 @@ def test_every_written_pdf_embeds_truetype(results, tmp_path):
         subtypes = pdf_font_subtypes(p)
         assert subtypes and b"Type3" not in subtypes, (p.name, subtypes)
         assert subtypes <= {b"TrueType", b"Type0", b"CIDFontType2"}, (p.name, subtypes)
+
+
+def test_paper_style_sizes_text_and_no_titles(results, tmp_path):
+    """--style paper: 3.5 in wide (7.16 with --width double), 8 pt labels, no titles; default keeps them."""
+    import matplotlib.pyplot as plt
+    out, records = results
+    record, trace = plots.load_run(out, records[0]["run_id"])
+    summary = load_summary(out)
+    for look, width in ((plots.Look("paper"), 3.5), (plots.Look("paper", plots.width_arg("double")), 7.16)):
+        with look.context():
+            figs = [make(record, trace, look) for make in plots.RUN_FIGURES.values()]
+            figs += [plots.margin_figure(out, summary, look), plots.pareto_figure(summary, look)]
+            for fig in figs:
+                assert fig.get_size_inches()[0] == pytest.approx(width)
+                assert all(ax.get_title() == "" for ax in fig.axes)
+                assert fig.axes[0].xaxis.label.get_fontsize() == 8.0
+                plt.close(fig)
+    with plots.Look().context():
+        fig = plots.trajectory_figure(record, trace)
+        assert fig.axes[0].get_title() == f"ellipse / {record['controller_id']} / seed {record['seed']}"
+        assert fig.get_size_inches()[0] == 5.5 and fig.axes[0].xaxis.label.get_fontsize() == 10.0
+        plt.close(fig)
+
+
+def test_plot_cli_style_and_width(results, tmp_path, capsys):
+    from lanebench.compare.cli import main
+    out, records = results
+    assert main(["plot", str(out), "--run", records[0]["run_id"], "--style", "paper", "--width", "3",
+                 "--dest", str(tmp_path), "--format", "pdf"]) == 0
+    assert b"Type3" not in pdf_font_subtypes(tmp_path / "trajectory.pdf")
+    for bad, field in ((["--width", "wide"], "--width: 'wide'"), (["--width", "-1"], "--width: must be positive"),
+                       (["--style", "poster"], "--style: 'poster'")):
+        assert main(["plot", str(out), *bad, "--dest", str(tmp_path)]) == 2
+        assert field.split(":")[0] in capsys.readouterr().err
