@@ -2,7 +2,8 @@
 
 One run (reads DIR/runs/<id>.json and DIR/traces/<id>.npz):
   trajectory  Fig. 2: the path in the plane, the reference centreline and both lane
-              boundaries (the centreline offset by +-r_hw along its normal).
+              boundaries (the centreline offset by +-r_hw along its normal); the stretches outside
+              the geometric lane in red, the largest excursion marked; the legend below the axes.
   states      Fig. 3: x, y, theta and their references over time.
   events      Fig. 4: cumulative number of control updates and the inter-event intervals.
 A suite (reads DIR/summary.csv and the traces):
@@ -132,26 +133,45 @@ def lane_boundaries(reference, half_width: float, s: np.ndarray):
     return c, c + half_width * normal, c - half_width * normal
 
 
+def outside_mask(margins: np.ndarray) -> np.ndarray:
+    """Samples drawn as outside the lane: those with margin < 0 and their neighbours, so each stretch is
+    a line from the sample before the boundary crossing to the one after it (a lone sample outside too)."""
+    out = margins < 0
+    grown = out.copy()
+    grown[1:] |= out[:-1]
+    grown[:-1] |= out[1:]
+    return grown
+
+
 def trajectory_figure(record: dict, trace: dict, look: Look = Look()):
-    """Fig. 2: the robot's path in the lane."""
+    """Fig. 2: the robot's path in the lane, the stretches outside it (geometric lane) highlighted."""
     scenario = Scenario.from_spec(record["scenario"])
     ref = scenario.reference
     t_end = float(trace["t"][-1]) if len(trace["t"]) > 1 else scenario.horizon
     span = min(t_end, ref.period) if ref.closed else t_end
     s = np.linspace(0.0, span if span > 0 else ref.period, BOUNDARY_POINTS)
     c, left, right = lane_boundaries(ref, scenario.lane_half_width, s)
-    fig, ax = plt.subplots(figsize=look.figsize(5.5, 5))
+    fig, ax = plt.subplots(figsize=look.figsize(5.5, 5), layout="constrained")
     ax.plot(c[:, 0], c[:, 1], "--", color="0.5", lw=1, label="reference (centreline)")
     ax.plot(left[:, 0], left[:, 1], "k-", lw=1.2, label=f"lane boundary (r_hw = {scenario.lane_half_width:g} m)")
     ax.plot(right[:, 0], right[:, 1], "k-", lw=1.2)
     x = trace["x"]
     ax.plot(x[:, 0], x[:, 1], color="C0", lw=1.4, label="robot")
-    ax.plot(x[0, 0], x[0, 1], "o", color="C3", ms=5, label="start")
+    ax.plot(x[0, 0], x[0, 1], "o", color="C0", mfc="white", ms=5, label="start")
+    margins = scenario.lane.margins(x)
+    if (margins < 0).any():
+        shown = np.where(outside_mask(margins)[:, None], x[:, :2], np.nan)
+        dt = scenario.dt
+        ax.plot(shown[:, 0], shown[:, 1], color="C3", lw=2.6, solid_capstyle="round", gid="outside",
+                label=f"outside the lane ({(margins[:-1] < 0).sum() * dt:.3g} s)")
+        k = int(np.argmin(margins))
+        ax.plot(x[k, 0], x[k, 1], "X", color="C3", mec="k", mew=0.6, ms=8, gid="max_excursion",
+                label=f"max excursion {-margins[k] * 100:.3g} cm (t = {k * dt:.3g} s)")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
     look.title(ax, _title(record))
-    ax.legend(loc="best")
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2)  # never over the path
     return fig
 
 

@@ -44,7 +44,11 @@ def test_run_figures_written_with_labels(results):
     fig = plots.trajectory_figure(record, trace)
     ax = fig.axes[0]
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("x [m]", "y [m]")
-    assert sum("lane boundary" in t.get_text() for t in ax.get_legend().get_texts()) == 1
+    legend = fig.legends[0]  # a figure legend below the axes, never over the path
+    assert sum("lane boundary" in t.get_text() for t in legend.get_texts()) == 1
+    assert ax.get_legend() is None
+    # the fixture's run stays in the lane: no highlight
+    assert not [a for a in ax.get_lines() if a.get_gid() in ("outside", "max_excursion")]
     fig = plots.states_figure(record, trace)
     assert [a.get_ylabel() for a in fig.axes] == ["x [m]", "y [m]", "θ [rad]"]
     assert fig.axes[-1].get_xlabel() == "t [s]"
@@ -163,3 +167,29 @@ def test_plot_cli_style_and_width(results, tmp_path, capsys):
                        (["--style", "poster"], "--style: 'poster'")):
         assert main(["plot", str(out), *bad, "--dest", str(tmp_path)]) == 2
         assert field.split(":")[0] in capsys.readouterr().err
+
+
+def test_trajectory_highlights_the_stretch_outside_the_lane():
+    """A hand-built trace on a straight lane (y = 0, r_hw = 0.2 m): y rises to 0.26 m and back, so the
+    samples with |y| > 0.2 are outside; the highlight covers them (plus one neighbour each side) and the
+    marker sits at the peak, 6 cm outside, t = 0.5 s."""
+    from lanebench.plants import Limits, make_reference
+    scenario = Scenario(reference=make_reference("sine", speed=0.5, amplitude=0.0, wavelength=4.0),
+                        lane_half_width=0.2, x0=(0.0, 0.0, 0.0), horizon=1.0, dt=0.01, limits=Limits(-1.0, 1.0, -1.0, 1.0))
+    t = np.arange(101) * 0.01
+    y = 0.26 * np.sin(np.pi * t)
+    trace = {"t": t, "x": np.column_stack([0.5 * t, y, np.zeros_like(t)]), "updated": np.ones(100, bool)}
+    record = {"scenario": scenario.to_spec(), "scenario_id": "lane", "controller_id": "hand", "seed": 0}
+    fig = plots.trajectory_figure(record, trace)
+    lines = {a.get_gid(): a for a in fig.axes[0].get_lines() if a.get_gid()}
+    outside = np.abs(y) > 0.2
+    drawn = np.isfinite(lines["outside"].get_ydata())
+    k = np.flatnonzero(outside)
+    expected = np.zeros_like(outside)
+    expected[k.min() - 1:k.max() + 2] = True
+    np.testing.assert_array_equal(drawn, expected)
+    np.testing.assert_allclose(lines["outside"].get_ydata()[drawn], y[drawn])
+    assert (lines["max_excursion"].get_xdata()[0], lines["max_excursion"].get_ydata()[0]) == (0.25, y[50])
+    labels = [txt.get_text() for txt in fig.legends[0].get_texts()]
+    assert f"outside the lane ({outside[:-1].sum() * 0.01:.3g} s)" in labels
+    assert "max excursion 6 cm (t = 0.5 s)" in labels
