@@ -46,7 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     table.add_argument("--format", choices=("md", "csv", "latex"), default="md")
     table.add_argument("--metrics", nargs="+", metavar="NAME", help="columns (default: the main ones)")
     table.add_argument("--stats", action="store_true", help="mean [bootstrap 95%% CI], median and violation rate "
-                       "[Wilson 95%%] per (scenario, controller), best per column in bold")
+                       "[Wilson 95%%] per (scenario, controller), best per column in bold; with --format csv "
+                       "numbers (<metric>_mean, _ci_lo, _ci_hi, _median, _n)")
     table.add_argument("--baseline", metavar="ID", help="with --stats: also the paired comparison (Wilcoxon "
                        "signed-rank, rank-biserial r) of every controller against this one")
 
@@ -141,9 +142,9 @@ def cmd_run(args) -> int:
         return 130
     import pandas as pd
 
-    from lanebench.compare.tables import comparison, render
+    from lanebench.compare.tables import COMPARISON_NOTE, comparison, render
     summary = pd.DataFrame([summary_row(r) for r in records])
-    print(render(comparison(summary)), end="")
+    print(render(comparison(summary), note=COMPARISON_NOTE), end="")
     failed = [r for r in records if r["status"] != "ok"]
     for r in failed:
         last = r["message"].strip().splitlines()[-1] if r["message"].strip() else ""
@@ -197,20 +198,25 @@ def cmd_list(args) -> int:
 
 
 def cmd_table(args) -> int:
-    from lanebench.compare.tables import DEFAULT_METRICS, comparison, load_summary, render
+    from lanebench.compare.tables import COMPARISON_NOTE, DEFAULT_METRICS, comparison, load_summary, render
     if args.baseline and not args.stats:
         raise LanebenchError("--baseline: needs --stats")
     summary = load_summary(args.dir)
     if not args.stats:
-        print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format), end="")
+        print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format, note=COMPARISON_NOTE),
+              end="")
         return 0
     from lanebench.compare import stats
     metrics = args.metrics or stats.STAT_METRICS
     pairs = stats.paired(summary, args.baseline, metrics) if args.baseline else None  # fails before printing
-    cells, bold = stats.stats_table(stats.describe(summary, metrics), metrics)
+    desc = stats.describe(summary, metrics)
+    if args.format == "csv":  # numbers, one table: the statistics, or with --baseline the paired comparison
+        print((desc if pairs is None else pairs).to_csv(index=False), end="")
+        return 0
+    cells, bold = stats.stats_table(desc, metrics)
     text = render(cells, args.format, bold)
     if pairs is not None:
-        text += "\n" + render(stats.paired_table(pairs), args.format)
+        text += "\n" + render(stats.paired_table(pairs), args.format, note=stats.paired_note(pairs, args.baseline))
     print(text, end="")
     return 0
 

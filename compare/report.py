@@ -105,9 +105,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
              "## Safety", "", table(safety), "## Tracking, cost and resources", "", table(others, violation=False)]
     if len(pairs):
         lines += [f"## Paired comparison against `{baseline}`", "",
-                  "Pairs matched by scenario and seed (the same initial condition, noise and disturbance); "
-                  "median difference = controller - baseline; Wilcoxon signed-rank test (scipy, two-sided); "
-                  "effect r = matched-pairs rank-biserial correlation (> 0: the controller's values are larger).",
+                  "Pairs share the initial condition, noise and disturbance. " + stats.paired_note(pairs, baseline),
                   "", render(stats.paired_table(pairs), "md")]
     lines += ["## Figures", ""]
     for path in figures:

@@ -1,11 +1,13 @@
 """Statistics of a suite per (scenario, controller) and metric, and paired comparisons.
 
 - mean, median and a seeded percentile-bootstrap 95 % confidence interval of the mean;
-- the violation rate with its Wilson score interval;
+- the violation rate with its Wilson score interval (scipy); a rate metric (``violated``) is
+  summarised by these columns only, never a second time as a mean;
 - paired comparison against a baseline controller: the runs of one scenario are matched
   by seed (every controller runs the same cases with the same seed, see ``compare.suite``),
   Wilcoxon signed-rank test (scipy) on the differences and the matched-pairs rank-biserial
-  correlation as effect size.
+  correlation as effect size; the paired violation outcomes get an exact McNemar test; every
+  p-value of the paired table is also given Benjamini-Hochberg adjusted over that table's tests.
 Runs with status ``error`` have no metrics and are left out; the count of runs each cell
 summarises is reported with it. Non-finite values (``J_paper`` = inf after a violation) stay
 in the mean and median (which then read inf) and are dropped from paired tests.
@@ -56,20 +58,42 @@ def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTST
 
 
 def wilson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion k/n (NaN, NaN for n = 0).
-
+    """Wilson score interval of a binomial proportion k/n (NaN, NaN for n = 0), scipy's
+    ``binomtest(k, n).proportion_ci(method="wilson")``:
     (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n), z the normal quantile.
     """
     if n == 0:
         return math.nan, math.nan
-    z = float(sps.norm.ppf(0.5 + confidence / 2))
-    p = k / n
-    centre = p + z * z / (2 * n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    den = 1 + z * z / n
-    lo = 0.0 if k == 0 else (centre - half) / den  # exact 0 and 1 at the ends (no rounding residue)
-    hi = 1.0 if k == n else (centre + half) / den
-    return lo, hi
+    ci = sps.binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def mcnemar_exact(a, b) -> tuple[int, int, float]:
+    """Exact McNemar test of paired binary outcomes a, b (e.g. lane left per seed under two rows):
+    (n_ab, n_ba, two-sided p), n_ab = pairs with a true and b false; p = scipy's exact binomial test of
+    n_ab successes in n_ab + n_ba trials at 1/2 (1 when there is no discordant pair)."""
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if a.shape != b.shape:
+        raise LanebenchError(f"McNemar: {a.size} and {b.size} outcomes are not paired")
+    n_ab, n_ba = int((a & ~b).sum()), int((~a & b).sum())
+    p = float(sps.binomtest(n_ab, n_ab + n_ba, 0.5).pvalue) if n_ab + n_ba else 1.0
+    return n_ab, n_ba, p
+
+
+def bh_adjust(p) -> np.ndarray:
+    """Benjamini-Hochberg adjusted p-values (scipy.stats.false_discovery_control) over the finite
+    entries of ``p``; NaN stays NaN and does not count as a test."""
+    p = np.asarray(p, dtype=float)
+    out = np.full(p.shape, math.nan)
+    ok = np.isfinite(p)
+    if ok.any():
+        out[ok] = sps.false_discovery_control(p[ok], method="bh")
+    return out
+
+
+def _summarised(metrics) -> list[str]:
+    """The metrics given per-metric columns: rate metrics are the violation-rate columns already."""
+    return [m for m in metrics if not METRIC[m].rate]
 
 
 def rank_biserial(d) -> float:
@@ -111,7 +135,8 @@ def _groups(summary: pd.DataFrame):
 
 def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_SEED) -> pd.DataFrame:
     """One row per (scenario, controller): runs, failed, n (runs with metrics), the violation rate
-    with its Wilson interval, and <metric>_mean, _median, _ci_lo, _ci_hi for each metric."""
+    with its Wilson interval, and <metric>_mean, _ci_lo, _ci_hi, _median, _n (values summarised) for
+    each metric that is not a rate (``violated`` is the violation_* columns). All numbers."""
     check_metrics(summary, metrics)
     rows = []
     for (scenario, controller), group, done in _groups(summary):
@@ -121,12 +146,13 @@ def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_
         row = {"scenario": scenario, "controller": controller, "runs": len(group),
                "failed": int((group["status"] != "ok").sum()), "n": n, "violations": k,
                "violation_rate": k / n if n else math.nan, "violation_lo": lo, "violation_hi": hi}
-        for m in metrics:
+        for m in _summarised(metrics):
             x = numeric(done[m])
             x = x[~np.isnan(x)]
             row[f"{m}_mean"] = float(x.mean()) if x.size else math.nan
-            row[f"{m}_median"] = float(np.median(x)) if x.size else math.nan
             row[f"{m}_ci_lo"], row[f"{m}_ci_hi"] = bootstrap_ci(x, seed=seed)
+            row[f"{m}_median"] = float(np.median(x)) if x.size else math.nan
+            row[f"{m}_n"] = int(x.size)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -141,9 +167,12 @@ def check_baseline(summary: pd.DataFrame, baseline: str) -> None:
 def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.DataFrame:
     """Each controller vs ``baseline`` per scenario and metric, pairs matched by seed.
 
-    Columns: scenario, controller, metric, pairs, median_diff (controller - baseline),
-    wilcoxon_stat, p_value, effect (rank-biserial r of controller - baseline; > 0 means the
-    controller's values are larger).
+    Columns: scenario, controller, metric, test, pairs, median_diff (controller - baseline), statistic,
+    p_value, p_bh (Benjamini-Hochberg adjusted over all rows), effect. The first row of each
+    (scenario, controller) is ``violated`` (always tested): exact McNemar, statistic = pairs where only the
+    controller left the lane, effect = difference of the violation rates over the pairs. Other metrics:
+    Wilcoxon signed-rank, effect = rank-biserial r of controller - baseline (> 0: the controller's values
+    are larger).
     """
     check_baseline(summary, baseline)
     done = summary[summary["status"] != "error"]
@@ -158,15 +187,33 @@ def paired(summary: pd.DataFrame, baseline: str, metrics=STAT_METRICS) -> pd.Dat
                 continue
             other = group.set_index("seed")
             common = other.index.intersection(base.index)
-            for m in metrics:
+            key = {"scenario": scenario, "controller": controller}
+            a, b = numeric(other.loc[common, "violated"]), numeric(base.loc[common, "violated"])
+            n_ab, n_ba, p = mcnemar_exact(a == 1, b == 1)
+            rows.append({**key, "metric": "violated", "test": "McNemar exact", "pairs": int(common.size),
+                         "median_diff": math.nan, "statistic": float(n_ab), "p_value": p,
+                         "effect": (n_ab - n_ba) / common.size if common.size else math.nan})
+            for m in _summarised(metrics):
                 with np.errstate(invalid="ignore"):  # inf - inf: dropped below
                     d = numeric(other.loc[common, m]) - numeric(base.loc[common, m])
                 d = d[np.isfinite(d)]
                 stat, p = wilcoxon(d)
-                rows.append({"scenario": scenario, "controller": controller, "metric": m, "pairs": int(d.size),
+                rows.append({**key, "metric": m, "test": "Wilcoxon", "pairs": int(d.size),
                              "median_diff": float(np.median(d)) if d.size else math.nan,
-                             "wilcoxon_stat": stat, "p_value": p, "effect": rank_biserial(d)})
-    return pd.DataFrame(rows)
+                             "statistic": stat, "p_value": p, "effect": rank_biserial(d)})
+    table = pd.DataFrame(rows, columns=["scenario", "controller", "metric", "test", "pairs", "median_diff",
+                                        "statistic", "p_value", "effect"])
+    table.insert(8, "p_bh", bh_adjust(table["p_value"]))
+    return table
+
+
+def paired_note(pairs: pd.DataFrame, baseline: str) -> str:
+    """The paired table's header line: what is tested and the multiple-comparison correction."""
+    return (f"Paired comparison against {baseline} (pairs matched by scenario and seed; difference = controller "
+            "- baseline): exact McNemar test on the violation outcomes (effect = difference of violation rates), "
+            "Wilcoxon signed-rank test (two-sided) on the other metrics (effect = rank-biserial r); "
+            f"p (BH) = Benjamini-Hochberg adjusted over the {int(np.isfinite(pairs['p_value']).sum())} tests "
+            "of this table.")
 
 
 def _fmt(x: float) -> str:
@@ -192,6 +239,7 @@ def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS, violation: bool = True
     bold = pd.DataFrame(False, index=desc.index, columns=["scenario", "controller", "n"])
     groups = desc.groupby("scenario", sort=False).groups
     columns = []
+    metrics = _summarised(metrics)
     if violation:
         cells["violation rate [95% CI]"] = [f"{_fmt(r)} [{_fmt(lo)}, {_fmt(hi)}]" for r, lo, hi in
                                             zip(desc["violation_rate"], desc["violation_lo"], desc["violation_hi"])]
@@ -212,8 +260,9 @@ def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS, violation: bool = True
 
 
 def paired_table(pairs: pd.DataFrame) -> pd.DataFrame:
-    """The paired() frame as text cells: pairs, median difference, Wilcoxon p and rank-biserial r."""
+    """The paired() frame as text cells: test, pairs, median difference, p, BH-adjusted p and effect."""
     return pd.DataFrame({"scenario": pairs["scenario"], "controller": pairs["controller"], "metric": pairs["metric"],
-                         "pairs": pairs["pairs"], "median diff": [_fmt(v) for v in pairs["median_diff"]],
-                         "Wilcoxon p": [_fmt(v) for v in pairs["p_value"]],
-                         "effect r": [_fmt(v) for v in pairs["effect"]]})
+                         "test": pairs["test"], "pairs": pairs["pairs"],
+                         "median diff": [_fmt(v) for v in pairs["median_diff"]],
+                         "p": [_fmt(v) for v in pairs["p_value"]], "p (BH)": [_fmt(v) for v in pairs["p_bh"]],
+                         "effect": [_fmt(v) for v in pairs["effect"]]})

@@ -19,6 +19,9 @@ from lanebench.plants.errors import LanebenchError, UnknownNameError
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
                    "updates", "reduction_pct", "compute_p50_ms", "compute_total_s")
 FORMATS = ("md", "csv", "latex")
+COMPARISON_NOTE = ("Cells: medians over the seeds (runs with status ok or diverged) of each (scenario, controller); "
+                   "violation rate: the fraction of those runs that left the lane; runs: all runs; failed: runs "
+                   "whose status is not ok.")
 
 
 def load_summary(out: Path) -> pd.DataFrame:
@@ -86,9 +89,10 @@ def format_cell(value) -> str:
     return f"{value:.4g}"
 
 
-def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = None) -> str:
+def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = None, note: str = "") -> str:
     """The table as Markdown, CSV or LaTeX (booktabs) text; ``bold`` (same shape, bool) marks cells
-    in bold (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV)."""
+    in bold (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV); ``note`` (what the cells are) a
+    line under the Markdown table, a comment under the LaTeX one (CSV stays one table)."""
     if fmt == "csv":
         return table.to_csv(index=False)
     header = [METRIC[c].header if c in METRIC else c for c in table.columns]
@@ -99,6 +103,7 @@ def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = Non
             body = [[f"**{c}**" if marks[i, j] else c for j, c in enumerate(r)] for i, r in enumerate(body)]
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
         lines += ["| " + " | ".join(r) + " |" for r in body]
+        lines += ["", note] if note else []
         return "\n".join(lines) + "\n"
     if fmt == "latex":
         esc = lambda s: s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
@@ -108,6 +113,6 @@ def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = Non
         lines = [r"\begin{tabular}{ll" + "r" * (len(header) - 2) + "}", r"\toprule",
                  " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
         lines += [" & ".join(r) + r" \\" for r in body]
-        lines += [r"\bottomrule", r"\end{tabular}"]
+        lines += [r"\bottomrule", r"\end{tabular}"] + ([f"% {note}"] if note else [])
         return "\n".join(lines) + "\n"
     raise LanebenchError(f"unknown table format {fmt!r}; known: {', '.join(FORMATS)}")

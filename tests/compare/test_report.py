@@ -52,3 +52,37 @@ def test_table_stats_latex_marks_best(tmp_path, capsys):
     tex = capsys.readouterr().out
     # lqr_20hz updates 6 times in 0.3 s (at 0, 0.05, ..., 0.25 s), lqr every step (300): the fewer wins
     assert r"\textbf{6 [6, 6]}" in tex and r"300 [300, 300]" in tex
+
+
+def test_stats_csv_is_numbers_that_round_trip_through_pandas(tmp_path, capsys):
+    import io
+
+    import numpy as np
+
+    from lanebench.compare import stats
+    from lanebench.compare.tables import COMPARISON_NOTE, load_summary
+    suite = tmp_path / "rep.toml"
+    suite.write_text(SUITE)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(suite), "--out", str(out), "--jobs", "1"]) == 0
+    capsys.readouterr()
+    metrics = ["violated", "updates", "J_quad"]
+    assert cli.main(["table", str(out), "--stats", "--format", "csv", "--metrics", *metrics]) == 0
+    got = pd.read_csv(io.StringIO(capsys.readouterr().out))
+    want = stats.describe(load_summary(out), metrics)
+    for m in ("updates", "J_quad"):
+        cols = [f"{m}_{s}" for s in ("mean", "ci_lo", "ci_hi", "median", "n")]
+        assert all(np.issubdtype(got[c].dtype, np.number) for c in cols)
+        np.testing.assert_allclose(got[cols].to_numpy(float), want[cols].to_numpy(float), rtol=1e-15)
+    assert list(got.loc[got["controller"] == "lqr_20hz", "updates_median"]) == [6.0]  # 0.3 s at 20 Hz
+    assert list(got["updates_n"]) == [3, 3]
+    assert [c for c in got.columns if "violat" in c] == ["violations", "violation_rate", "violation_lo",
+                                                          "violation_hi"]  # once
+    assert cli.main(["table", str(out), "--stats", "--format", "csv", "--baseline", "lqr"]) == 0
+    pairs = pd.read_csv(io.StringIO(capsys.readouterr().out))
+    assert list(pairs["metric"])[0] == "violated" and pairs["test"].iloc[0] == "McNemar exact"
+    assert np.issubdtype(pairs["p_bh"].dtype, np.number)
+    assert cli.main(["table", str(out), "--stats", "--baseline", "lqr"]) == 0
+    assert "Benjamini-Hochberg adjusted over the 9 tests" in capsys.readouterr().out  # violated + 8 defaults
+    assert cli.main(["table", str(out)]) == 0
+    assert capsys.readouterr().out.rstrip().endswith(COMPARISON_NOTE)

@@ -32,12 +32,40 @@ def test_bootstrap_degenerate_samples():
     assert (lo, hi) == (0.0, 1.0)
 
 
-@pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (10, 10), (1, 200), (57, 200), (199, 200)])
-def test_wilson_matches_scipy(k, n):
-    ref = sps.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    lo, hi = stats.wilson(k, n)
-    assert lo == pytest.approx(ref.low, abs=1e-12)
-    assert hi == pytest.approx(ref.high, abs=1e-12)
+def wilson_formula(k, n, z=1.959963984540054):
+    """The Wilson score interval written out: (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)."""
+    p = k / n
+    centre, half = p + z * z / (2 * n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+
+
+def test_wilson_is_the_closed_form_to_1e15():
+    """stats.wilson (scipy's binomtest(...).proportion_ci(method="wilson")) against the formula, every k of
+    n = 1..200; the ends are exactly 0 and 1."""
+    worst = 0.0
+    for n in range(1, 201):
+        for k in range(n + 1):
+            (lo, hi), (flo, fhi) = stats.wilson(k, n), wilson_formula(k, n)
+            worst = max(worst, abs(lo - flo), abs(hi - fhi))
+        assert stats.wilson(0, n)[0] == 0.0 and stats.wilson(n, n)[1] == 1.0
+    assert worst < 1e-15
+
+
+def test_mcnemar_exact_hand_case():
+    """10 pairs: 1 pair only a violated, 5 pairs only b, 4 concordant. Exact two-sided p = 2 P(X <= 1),
+    X ~ Bin(6, 1/2) = 2 (1 + 6) / 64 = 14/64."""
+    a = [1, 0, 0, 0, 0, 0, 1, 1, 0, 0]
+    b = [0, 1, 1, 1, 1, 1, 1, 1, 0, 0]
+    assert stats.mcnemar_exact(a, b) == (1, 5, pytest.approx(14 / 64, rel=1e-12))
+    assert stats.mcnemar_exact([1, 0], [1, 0]) == (0, 0, 1.0)
+
+
+def test_bh_adjust_hand_case():
+    """Benjamini-Hochberg on p = (0.01, 0.04, 0.03, 0.5) (m = 4): sorted 0.01, 0.03, 0.04, 0.5 times m/rank
+    = 0.04, 0.06, 0.0533, 0.5, then the running minimum from the top: 0.04, 0.0533, 0.0533, 0.5."""
+    got = stats.bh_adjust([0.01, 0.04, 0.03, math.nan, 0.5])
+    np.testing.assert_allclose(got[[0, 1, 2, 4]], [0.04, 0.16 / 3, 0.16 / 3, 0.5], rtol=1e-12)
+    assert math.isnan(got[3])
 
 
 def test_wilson_hand_value():
@@ -79,13 +107,21 @@ def test_describe_and_paired_on_a_hand_built_summary():
     assert desc.loc["base", "J_quad_mean"] == pytest.approx(19.5)
     assert desc.loc["base", "J_quad_median"] == pytest.approx(19.5)
     assert (desc.loc["base", "violation_lo"], desc.loc["base", "violation_hi"]) == stats.wilson(10, 40)
-    pairs = stats.paired(summary, "base", ("J_quad",)).set_index("controller")
+    table = stats.paired(summary, "base", ("J_quad",))
+    pairs = table[table["metric"] == "J_quad"].set_index("controller")
     # "better" is exactly 0.5 lower on every pair: all differences negative
     assert pairs.loc["better", "pairs"] == 40
     assert pairs.loc["better", "median_diff"] == pytest.approx(-0.5)
     assert pairs.loc["better", "effect"] == -1.0
     assert pairs.loc["better", "p_value"] == pytest.approx(sps.wilcoxon(np.full(40, -0.5)).pvalue)
     assert pairs.loc["same", "p_value"] == 1.0 and pairs.loc["same", "median_diff"] == 0.0
+    # violations: base has seeds 0, 4, ..., 36 (10); "better" none, "same" the same ones
+    viol = table[table["metric"] == "violated"].set_index("controller")
+    assert (viol.loc["better", "test"], viol.loc["better", "statistic"]) == ("McNemar exact", 0.0)
+    assert viol.loc["better", "p_value"] == pytest.approx(2 * 0.5 ** 10)
+    assert viol.loc["better", "effect"] == pytest.approx(-10 / 40)
+    assert (viol.loc["same", "p_value"], viol.loc["same", "effect"]) == (1.0, 0.0)
+    np.testing.assert_allclose(table["p_bh"], sps.false_discovery_control(table["p_value"]), rtol=1e-12)
 
 
 def test_errored_runs_are_not_summarised():
@@ -111,3 +147,10 @@ def test_tables_mark_the_best_cell_per_column():
     tex = render(cells, "latex", bold)
     assert tex.count(r"\textbf{") == int(bold.to_numpy().sum())
     assert r"J\_quad mean [95\% CI]" in tex
+
+
+def test_violation_rate_is_shown_once():
+    desc = stats.describe(make_summary(), ("violated", "J_quad"))
+    assert not [c for c in desc.columns if c.startswith("violated_")]
+    cells, _ = stats.stats_table(desc, ("violated", "J_quad"))
+    assert [c for c in cells.columns if "violat" in c] == ["violation rate [95% CI]"]
