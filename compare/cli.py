@@ -198,13 +198,18 @@ def cmd_list(args) -> int:
 
 
 def cmd_table(args) -> int:
-    from lanebench.compare.tables import COMPARISON_NOTE, DEFAULT_METRICS, comparison, load_summary, render
+    from lanebench.compare.tables import COMPARISON_NOTE, DEFAULT_METRICS, comparison, latex_tables, load_summary, render
     if args.baseline and not args.stats:
         raise LanebenchError("--baseline: needs --stats")
     summary = load_summary(args.dir)
+    label = f"tab:{summary['suite'].iloc[0]}" if len(summary) else "tab:lanebench"
     if not args.stats:
-        print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format, note=COMPARISON_NOTE),
-              end="")
+        metrics = args.metrics or DEFAULT_METRICS
+        if args.format == "latex":  # one table per metric group: each fits \linewidth
+            text = latex_tables(lambda ms, _: (comparison(summary, ms), None), metrics, COMPARISON_NOTE, label)
+        else:
+            text = render(comparison(summary, metrics), args.format, note=COMPARISON_NOTE)
+        print(text, end="")
         return 0
     from lanebench.compare import stats
     metrics = args.metrics or stats.STAT_METRICS
@@ -213,10 +218,14 @@ def cmd_table(args) -> int:
     if args.format == "csv":  # numbers, one table: the statistics, or with --baseline the paired comparison
         print((desc if pairs is None else pairs).to_csv(index=False), end="")
         return 0
-    cells, bold = stats.stats_table(desc, metrics)
-    text = render(cells, args.format, bold)
+    if args.format == "latex":  # the violation rate heads the safety table, which is always there
+        text = latex_tables(lambda ms, title: stats.stats_table(desc, ms, violation=title == "safety"),
+                            ["violated", *metrics], stats.STATS_NOTE, label)
+    else:
+        text = render(*stats.stats_table(desc, metrics), args.format)
     if pairs is not None:
-        text += "\n" + render(stats.paired_table(pairs), args.format, note=stats.paired_note(pairs, args.baseline))
+        text += "\n" + render(stats.paired_table(pairs), args.format, note=stats.paired_note(pairs, args.baseline),
+                              label=f"{label}-paired")
     print(text, end="")
     return 0
 

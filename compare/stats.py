@@ -91,6 +91,11 @@ def bh_adjust(p) -> np.ndarray:
     return out
 
 
+STATS_NOTE = (f"Per (scenario, controller): n runs with metrics (status ok or diverged); mean with a "
+              f"percentile-bootstrap {CONFIDENCE:.0%} CI, median; violation rate (fraction of runs) with the Wilson "
+              f"{CONFIDENCE:.0%} interval; bold: best of the column within its scenario.")
+
+
 def _summarised(metrics) -> list[str]:
     """The metrics given per-metric columns: rate metrics are the violation-rate columns already."""
     return [m for m in metrics if not METRIC[m].rate]

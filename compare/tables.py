@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,27 @@ def numeric(col: pd.Series) -> np.ndarray:
                          errors="coerce").to_numpy(dtype=float)
 
 
+GROUPS = (("safety", ("safety",)), ("tracking and cost", ("tracking", "cost")),
+          ("resources", ("resources", "actuators", "run")))  # the LaTeX tables a wide table is split into
+
+
+def metric_groups(metrics) -> list[tuple[str, list[str]]]:
+    """``metrics`` split by METRICS' group into the non-empty (title, metrics) of GROUPS, in order."""
+    return [(title, ms) for title, groups in GROUPS
+            if (ms := [m for m in metrics if METRIC[m].group in groups])]
+
+
+def latex_tables(make, metrics, caption: str, label: str) -> str:
+    """A wide table as one LaTeX table per metric group (``metric_groups``), so each fits the text width:
+    ``make(group_metrics, title) -> (cells, bold or None)``; captions "<Title>. <caption>", labels
+    ``<label>-<title>``."""
+    parts = []
+    for title, ms in metric_groups(metrics):
+        cells, bold = make(ms, title)
+        parts.append(render(cells, "latex", bold, note=f"{title.capitalize()}. {caption}", label=f"{label}-{title}"))
+    return "\n".join(parts)
+
+
 def check_metrics(summary: pd.DataFrame, metrics) -> None:
     """Raise UnknownNameError (a LanebenchError) naming the first metric that is not a summary column."""
     unknown = [m for m in metrics if m not in summary.columns]
@@ -89,10 +111,41 @@ def format_cell(value) -> str:
     return f"{value:.4g}"
 
 
-def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = None, note: str = "") -> str:
-    """The table as Markdown, CSV or LaTeX (booktabs) text; ``bold`` (same shape, bool) marks cells
-    in bold (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV); ``note`` (what the cells are) a
-    line under the Markdown table, a comment under the LaTeX one (CSV stays one table)."""
+LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+LATEX_PREAMBLE = r"\usepackage{booktabs,graphicx}"  # what the LaTeX tables need
+_NUMBERS = re.compile(r"[-+0-9.eE\[\], inf–]+")  # a cell of numbers: a value, or a value [lo, hi]
+
+
+def latex_escape(text: str) -> str:
+    """``text`` with every LaTeX special (``\\ & % $ # _ { } ~ ^``) escaped, in one pass."""
+    return re.sub(r"[\\&%$#_{}~^]", lambda m: LATEX_SPECIALS[m.group()], text)
+
+
+def latex_cell(text: str) -> str:
+    """A cell in LaTeX: escaped; in a cell of numbers a minus sign as $-$ (not a hyphen), inf as $\\infty$
+    and no value (–) as --."""
+    if not _NUMBERS.fullmatch(text):
+        return latex_escape(text)
+    text = re.sub(r"(?<![\w.])(-?)inf\b", lambda m: f"${m.group(1)}\\infty$", text)
+    text = re.sub(r"(?<![\w.$])-(?=[\d.])", "$-$", text)  # not the exponent's minus in 1e-05
+    return text.replace("–", "--")
+
+
+def latex_label(text: str) -> str:
+    """A \\label key: letters, digits, ``:`` and ``-`` only."""
+    return re.sub(r"[^A-Za-z0-9:-]+", "-", text).strip("-")
+
+
+def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = None, note: str = "",
+           label: str = "tab:lanebench") -> str:
+    """The table as Markdown, CSV or LaTeX text; ``bold`` (same shape, bool) marks cells in bold
+    (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV); ``note`` (what the cells are) a line under
+    the Markdown table and the LaTeX caption (CSV stays one table of values).
+
+    LaTeX: a complete ``table`` float (``\\caption``, ``\\label{label}``) holding a booktabs tabular in a
+    ``\\resizebox`` that scales it down only when it is wider than ``\\linewidth`` (never up); needs
+    ``LATEX_PREAMBLE``. Split wide tables first (``latex_tables``)."""
     if fmt == "csv":
         return table.to_csv(index=False)
     header = [METRIC[c].header if c in METRIC else c for c in table.columns]
@@ -106,13 +159,15 @@ def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = Non
         lines += ["", note] if note else []
         return "\n".join(lines) + "\n"
     if fmt == "latex":
-        esc = lambda s: s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
-        body = [[esc(c) for c in r] for r in body]
+        body = [[latex_cell(c) for c in r] for r in body]
         if marks is not None:
             body = [[rf"\textbf{{{c}}}" if marks[i, j] else c for j, c in enumerate(r)] for i, r in enumerate(body)]
-        lines = [r"\begin{tabular}{ll" + "r" * (len(header) - 2) + "}", r"\toprule",
-                 " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
+        lines = [f"% needs {LATEX_PREAMBLE}", r"\begin{table}[tbp]", r"\centering",
+                 rf"\caption{{{latex_escape(note)}}}", rf"\label{{{latex_label(label)}}}",
+                 r"\resizebox{\ifdim\width>\linewidth\linewidth\else\width\fi}{!}{%",
+                 r"\begin{tabular}{ll" + "r" * (len(header) - 2) + "}", r"\toprule",
+                 " & ".join(latex_escape(h) for h in header) + r" \\", r"\midrule"]
         lines += [" & ".join(r) + r" \\" for r in body]
-        lines += [r"\bottomrule", r"\end{tabular}"] + ([f"% {note}"] if note else [])
+        lines += [r"\bottomrule", r"\end{tabular}}", r"\end{table}"]
         return "\n".join(lines) + "\n"
     raise LanebenchError(f"unknown table format {fmt!r}; known: {', '.join(FORMATS)}")

@@ -1,6 +1,8 @@
 """Statistics against scipy and hand-checked values."""
 
 import math
+import shutil
+import subprocess
 
 import numpy as np
 import pandas as pd
@@ -154,3 +156,59 @@ def test_violation_rate_is_shown_once():
     assert not [c for c in desc.columns if c.startswith("violated_")]
     cells, _ = stats.stats_table(desc, ("violated", "J_quad"))
     assert [c for c in cells.columns if "violat" in c] == ["violation rate [95% CI]"]
+
+
+def test_latex_escapes_every_special_and_is_a_complete_float():
+    """A controller id with every special: escaped once each; the float has caption, label, booktabs rules."""
+    from lanebench.compare.tables import latex_cell, latex_escape
+    nasty = "a#b$c{d}e~f^g_h&i%j\\k"
+    assert latex_escape(nasty) == (r"a\#b\$c\{d\}e\textasciitilde{}f\textasciicircum{}g\_h\&i\%j"
+                                   r"\textbackslash{}k")
+    table = pd.DataFrame({"scenario": ["s_1"], "controller": [nasty], "J_quad": [-0.5], "rng": ["-2 [-inf, 1e-05]"]})
+    tex = render(table, "latex", note="Medians 50% of #runs.", label="tab:x_y")
+    body = tex.split(r"\midrule")[1]
+    assert latex_escape(nasty) in body and r"s\_1" in body
+    assert r"$-$0.5" in body and r"$-$2 [$-\infty$, 1e-05]" in body  # math minus, not the exponent's
+    assert r"\caption{Medians 50\% of \#runs.}" in tex and r"\label{tab:x-y}" in tex
+    assert r"\resizebox{\ifdim\width>\linewidth\linewidth\else\width\fi}{!}{%" in tex  # only ever down
+    for env in ("table", "tabular"):
+        assert tex.count(rf"\begin{{{env}}}") == tex.count(rf"\end{{{env}}}") == 1
+    # after removing escaped braces, braces balance
+    plain = tex.replace(r"\{", "").replace(r"\}", "")
+    assert plain.count("{") == plain.count("}")
+    assert latex_cell("–") == "--" and latex_cell("lqr-cbf") == "lqr-cbf"
+
+
+def test_latex_tables_split_by_metric_group():
+    from lanebench.compare.tables import comparison, latex_tables, metric_groups
+    summary = make_summary()
+    metrics = ("min_margin", "J_quad", "updates")
+    assert metric_groups(metrics) == [("safety", ["min_margin"]), ("tracking and cost", ["J_quad"]),
+                                      ("resources", ["updates"])]
+    tex = latex_tables(lambda ms, _: (comparison(summary, ms), None), metrics, "Medians.", "tab:t")
+    assert tex.count(r"\begin{table}") == 3
+    assert [r"\label{tab:t-safety}", r"\label{tab:t-tracking-and-cost}", r"\label{tab:t-resources}"] == [
+        line for line in tex.splitlines() if line.startswith(r"\label")]
+    assert r"\caption{Tracking and cost. Medians.}" in tex
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex is not installed")
+def test_latex_tables_compile_without_overfull_boxes(tmp_path):
+    """Every LaTeX table lanebench prints (plain, statistics, paired), in an article: pdflatex succeeds and
+    reports no overfull box."""
+    from lanebench.compare.tables import LATEX_PREAMBLE, comparison, latex_tables
+    summary = make_summary()
+    metrics = ["J_quad", "min_margin", "updates"]
+    desc = stats.describe(summary, metrics)
+    pairs = stats.paired(summary, "base", metrics)
+    tables = [latex_tables(lambda ms, _: (comparison(summary, ms), None), metrics, "Medians.", "tab:plain"),
+              latex_tables(lambda ms, t: stats.stats_table(desc, ms, violation=t == "safety"), ["violated", *metrics],
+                           stats.STATS_NOTE, "tab:stats"),
+              render(stats.paired_table(pairs), "latex", note=stats.paired_note(pairs, "base"), label="tab:paired")]
+    doc = "\n".join([r"\documentclass{article}", LATEX_PREAMBLE, r"\begin{document}", *tables, r"\end{document}"])
+    (tmp_path / "t.tex").write_text(doc)
+    proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "t.tex"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    log = (tmp_path / "t.log").read_text(errors="replace")
+    assert proc.returncode == 0, log[-2000:]
+    assert "Overfull" not in log
