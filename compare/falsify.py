@@ -52,6 +52,8 @@ TABLE_COLUMNS = ("scenario", "controller", "method", "evaluations", "best_margin
                  "evals_to_violation", "errors", "worst_run")
 TABLE_LABELS = {"best_margin": "best margin [m]", "violated": "violation", "evals_to_violation": "evals to violation",
                 "worst_run": "worst run"}
+TABLE_NOTE = ("Worst case per (scenario, controller) over the sweep box (lowest min_margin; negative: the lane "
+              "was left); evals to violation: runs up to the first violation.")
 
 
 @dataclass(frozen=True)
@@ -410,7 +412,8 @@ def summary_table(searches: list[Search]):
 
 def render_table(table, fmt: str = "md") -> str:
     shown = table.assign(violated=table["violated"].map({True: "yes", False: "no"})) if fmt != "csv" else table
-    return render(shown.rename(columns=TABLE_LABELS) if fmt != "csv" else shown, fmt)
+    return render(shown.rename(columns=TABLE_LABELS) if fmt != "csv" else shown, fmt, note=TABLE_NOTE,
+                  label="tab:falsify")
 
 
 def write_outputs(suite: Suite, searches: list[Search], out: Path, command: str) -> list[Path]:
