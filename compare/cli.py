@@ -48,6 +48,8 @@ def _parser() -> argparse.ArgumentParser:
     table.add_argument("--stats", action="store_true", help="mean [bootstrap 95%% CI], median and violation rate "
                        "[Wilson 95%%] per (scenario, controller), best per column in bold; with --format csv "
                        "numbers (<metric>_mean, _ci_lo, _ci_hi, _median, _n)")
+    table.add_argument("--ids", action="store_true", help="one row per run: scenario, controller, seed, status, "
+                       "run id (for plot --run)")
     table.add_argument("--baseline", metavar="ID", help="with --stats: also the paired comparison (Wilcoxon "
                        "signed-rank, rank-biserial r) of every controller against this one")
 
@@ -75,7 +77,8 @@ def _parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
                           "margin and Pareto plots (PNG and PDF)")
     plot.add_argument("dir", type=Path)
-    plot.add_argument("--run", metavar="ID", help="one run id: its trajectory, states and events figures")
+    plot.add_argument("--run", metavar="RUN", help="one run: its id or CONTROLLER[/SCENARIO][@SEED] matching one "
+                      "run; its trajectory, states and events figures")
     plot.add_argument("--dest", type=Path, help="output folder (default: DIR/figures[/ID])")
     plot.add_argument("--format", nargs="+", choices=("png", "pdf"), default=["png", "pdf"])
     plot.add_argument("--style", default="default", help="default, or paper: 8 pt text, single column "
@@ -198,10 +201,17 @@ def cmd_list(args) -> int:
 
 
 def cmd_table(args) -> int:
-    from lanebench.compare.tables import COMPARISON_NOTE, DEFAULT_METRICS, comparison, latex_tables, load_summary, render
+    from lanebench.compare.tables import (COMPARISON_NOTE, DEFAULT_METRICS, comparison, latex_tables, load_summary,
+                                          render, run_table)
+    if args.ids and (args.stats or args.metrics):
+        raise LanebenchError("--ids: lists the runs; not with --stats or --metrics")
     if args.baseline and not args.stats:
         raise LanebenchError("--baseline: needs --stats")
     summary = load_summary(args.dir)
+    if args.ids:
+        print(render(run_table(summary), args.format, note="" if args.format == "md" else "Runs.",
+                     label="tab:runs"), end="")
+        return 0
     label = f"tab:{summary['suite'].iloc[0]}" if len(summary) else "tab:lanebench"
     if not args.stats:
         metrics = args.metrics or DEFAULT_METRICS
@@ -238,10 +248,11 @@ def cmd_report(args) -> int:
 
 def cmd_plot(args) -> int:
     from lanebench.compare import plots
-    from lanebench.compare.tables import load_summary
+    from lanebench.compare.tables import load_summary, resolve_run
     look = plots.Look(args.style, plots.width_arg(args.width) if args.width else None)
     if args.run:
-        paths = plots.plot_run(args.dir, args.run, args.dest, tuple(args.format), look)
+        run_id = resolve_run(load_summary(args.dir), args.run)
+        paths = plots.plot_run(args.dir, run_id, args.dest, tuple(args.format), look)
     else:
         paths = plots.plot_suite(args.dir, load_summary(args.dir), args.dest, tuple(args.format), look)
     for path in paths:

@@ -72,6 +72,40 @@ def latex_tables(make, metrics, caption: str, label: str) -> str:
     return "\n".join(parts)
 
 
+ID_TABLE_COLUMNS = ("scenario", "controller", "seed", "status", "run_id")
+
+
+def run_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """One row per run: scenario, controller, seed, status and run id (``table --ids``)."""
+    return summary.loc[:, list(ID_TABLE_COLUMNS)].reset_index(drop=True)
+
+
+def resolve_run(summary: pd.DataFrame, selector: str) -> str:
+    """The run id a ``--run`` selector names: a run id, or ``CONTROLLER[/SCENARIO][@SEED]`` matching
+    exactly one run of the summary. LanebenchError when it matches none or several (listing them)."""
+    if selector in set(summary["run_id"]):
+        return selector
+    rest, _, seed = selector.partition("@")
+    controller, _, scenario = rest.partition("/")
+    rows = summary[summary["controller"] == controller]
+    if scenario:
+        rows = rows[rows["scenario"] == scenario]
+    if seed:
+        try:
+            rows = rows[rows["seed"] == int(seed)]
+        except ValueError:
+            raise LanebenchError(f"--run: seed {seed!r} in {selector!r} is not an integer") from None
+    if len(rows) == 1:
+        return str(rows["run_id"].iloc[0])
+    if rows.empty:
+        raise LanebenchError(f"--run: no run matches {selector!r} (a run id or CONTROLLER[/SCENARIO][@SEED]; "
+                             f"controllers: {', '.join(dict.fromkeys(summary['controller']))}; "
+                             "`lanebench table DIR --ids` lists the runs)")
+    shown = ", ".join(f"{r.controller}/{r.scenario}@{r.seed} {r.run_id}" for r in rows.head(6).itertuples())
+    raise LanebenchError(f"--run: {selector!r} matches {len(rows)} runs ({shown}{' ...' if len(rows) > 6 else ''}); "
+                         "add /SCENARIO and @SEED, or give the run id")
+
+
 def check_metrics(summary: pd.DataFrame, metrics) -> None:
     """Raise UnknownNameError (a LanebenchError) naming the first metric that is not a summary column."""
     unknown = [m for m in metrics if m not in summary.columns]

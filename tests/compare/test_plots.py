@@ -1,9 +1,11 @@
 """Figures: files are written (PNG and PDF) and the axes carry the expected labels."""
 
+import io
 import json
 import re
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from lanebench.compare import plots
@@ -193,3 +195,26 @@ def test_trajectory_highlights_the_stretch_outside_the_lane():
     labels = [txt.get_text() for txt in fig.legends[0].get_texts()]
     assert f"outside the lane ({outside[:-1].sum() * 0.01:.3g} s)" in labels
     assert "max excursion 6 cm (t = 0.5 s)" in labels
+
+
+def test_run_selectors_resolve_to_the_right_run(results, capsys):
+    from lanebench.compare.cli import main
+    from lanebench.compare.tables import resolve_run
+    from lanebench.plants.errors import LanebenchError
+    out, records = results
+    summary = load_summary(out)
+    for r in records:
+        assert resolve_run(summary, f"{r['controller_id']}/{r['scenario_id']}@{r['seed']}") == r["run_id"]
+        assert resolve_run(summary, f"{r['controller_id']}@{r['seed']}") == r["run_id"]
+        assert resolve_run(summary, r["run_id"]) == r["run_id"]
+    with pytest.raises(LanebenchError, match="'lqr' matches 2 runs"):
+        resolve_run(summary, "lqr")
+    with pytest.raises(LanebenchError, match="no run matches 'lqr/nowhere'"):
+        resolve_run(summary, "lqr/nowhere")
+    r = records[0]
+    assert main(["plot", str(out), "--run", f"{r['controller_id']}@{r['seed']}", "--format", "png"]) == 0
+    assert capsys.readouterr().out.split()[0].endswith(f"{r['run_id']}/trajectory.png")
+    assert main(["table", str(out), "--ids", "--format", "csv"]) == 0
+    listed = pd.read_csv(io.StringIO(capsys.readouterr().out))
+    assert sorted(listed["run_id"]) == sorted(r["run_id"] for r in records)
+    assert set(zip(listed["controller"], listed["seed"])) == {(r["controller_id"], r["seed"]) for r in records}
