@@ -8,8 +8,10 @@ One run (reads DIR/runs/<id>.json and DIR/traces/<id>.npz):
   events      Fig. 4: cumulative number of control updates and the inter-event intervals.
 A suite (reads DIR/summary.csv and the traces):
   margin      lateral margin r_hw - |d| (geometric lane) over time per controller: median and
-              the 10-90 % band over the runs, one panel per scenario.
-  pareto      median updates vs median J_quad per (scenario, controller), coloured by violation rate.
+              the 10-90 % band over the runs, one panel per scenario; the axis is clipped at
+              -CLIP_HALF_WIDTHS r_hw with a note naming the curves below it.
+  pareto      median updates vs median J_quad per (scenario, controller), coloured by violation rate
+              (cividis: colour-blind safe, monotone in grey), labels placed clear of each other.
 Each figure is written as PNG and PDF; the functions return the paths written. Every file is saved
 under the shipped style styles/lanebench.mplstyle (TrueType fonts in PDF/PS, never Type 3). A ``Look``
 picks the style (styles/default.mplstyle or styles/paper.mplstyle: 8 pt text, single column 3.5 in or
@@ -19,6 +21,7 @@ double 7.16 in wide, no titles: the caption says what a figure shows) and the wi
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -28,6 +31,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # before pyplot: files only, never a window
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
@@ -41,6 +45,9 @@ FORMATS = ("png", "pdf")
 BOUNDARY_POINTS = 2000  # samples of the centreline and its boundaries
 MARGIN_POINTS = 400  # time samples of the margin curves (traces are decimated to this)
 BAND = (10, 90)  # percentiles of the margin band
+CLIP_HALF_WIDTHS = 1.0  # the margin axis ends r_hw below zero (|d| = 2 r_hw); lower curves are noted
+PARETO_CMAP = "cividis"
+LABEL_OFFSETS = ((5, 4), (5, -4), (-5, 4), (-5, -4), (0, 9), (0, -9), (12, 0), (-12, 0), (14, 14), (-14, -14))
 STYLES = Path(__file__).parent / "styles"
 BASE_STYLE = STYLES / "lanebench.mplstyle"
 STYLE_NAMES = ("default", "paper")
@@ -254,9 +261,31 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
     return {key: (grid, np.array(rows)) for key, (grid, rows) in curves.items()}
 
 
+def clip_margin_axis(ax, lowest: dict[str, float], half_width: float) -> list[str]:
+    """Clip the margin axis at -CLIP_HALF_WIDTHS r_hw when a curve goes below it (one diverging run must not
+    flatten the others onto a line) and note those curves with their minimum; return their names."""
+    bottom = -CLIP_HALF_WIDTHS * half_width
+    below = {name: v for name, v in lowest.items() if v < bottom}
+    if below:
+        ax.set_ylim(bottom=bottom, top=1.1 * half_width)
+        note = "off scale: " + ", ".join(f"{name} (min {v:.3g} m)" for name, v in below.items())
+        ax.text(0.01, 0.02, note, transform=ax.transAxes, ha="left", va="bottom", fontsize="small",
+                bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8}, gid="off_scale")
+    return list(below)
+
+
+def _half_widths(out: Path, summary: pd.DataFrame) -> dict[str, float]:
+    """scenario -> r_hw [m], from one stored record per scenario."""
+    widths = {}
+    for row in summary[summary["status"] != "error"].drop_duplicates("scenario").itertuples(index=False):
+        widths[row.scenario] = float(json.loads(run_path(out, row.run_id).read_text())["scenario"]["lane_half_width"])
+    return widths
+
+
 def margin_figure(out: Path, summary: pd.DataFrame, look: Look = Look()):
     """Lateral margin over time per controller: median and 10-90 % band, one panel per scenario."""
     curves = margin_curves(out, summary)
+    half_widths = _half_widths(out, summary)
     scenarios = list(dict.fromkeys(k[0] for k in curves))
     if not scenarios:
         raise LanebenchError(f"{out}: no stored traces to plot")
@@ -264,6 +293,7 @@ def margin_figure(out: Path, summary: pd.DataFrame, look: Look = Look()):
     fig, axes = plt.subplots(len(scenarios), 1, figsize=look.figsize(7, 2.8 * len(scenarios)), squeeze=False,
                              layout="constrained")
     for ax, scenario in zip(axes[:, 0], scenarios):
+        lowest = {}
         for i, controller in enumerate(controllers_):
             if (scenario, controller) not in curves:
                 continue
@@ -274,6 +304,8 @@ def margin_figure(out: Path, summary: pd.DataFrame, look: Look = Look()):
                 lo, hi = np.nanpercentile(m, BAND, axis=0)
             ax.plot(t, med, color=f"C{i}", lw=1.3, label=f"{controller} (n = {len(m)})")
             ax.fill_between(t, lo, hi, color=f"C{i}", alpha=0.2, lw=0)
+            lowest[controller] = float(np.nanmin(lo)) if np.isfinite(lo).any() else math.nan
+        clip_margin_axis(ax, lowest, half_widths[scenario])
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_ylabel("lateral margin [m]")
         look.title(ax, scenario if look.paper else f"{scenario}: median and {BAND[0]}-{BAND[1]} % band",
@@ -302,19 +334,55 @@ def pareto_figure(summary: pd.DataFrame, look: Look = Look()):
     sc = None
     for ax, scenario in zip(axes[0], scen):
         mine = [r for r in rows if r[0] == scenario]
-        for i, (_, controller, upd, jq, viol) in enumerate(mine):
-            sc = ax.scatter(upd, jq, c=[viol], cmap="RdYlGn_r", vmin=0.0, vmax=1.0, s=60, edgecolors="k")
-            ax.annotate(controller, (upd, jq), fontsize="small", xytext=(5, 4 - 9 * (i % 3)), textcoords="offset points")
-        for axis, values in ((ax.set_xscale, [r[2] for r in mine]), (ax.set_yscale, [r[3] for r in mine])):
+        sc = ax.scatter([r[2] for r in mine], [r[3] for r in mine], c=[r[4] for r in mine], cmap=PARETO_CMAP,
+                        vmin=0.0, vmax=1.0, s=60, edgecolors="k")
+        for scale, axis, values in ((ax.set_xscale, ax.xaxis, [r[2] for r in mine]),
+                                    (ax.set_yscale, ax.yaxis, [r[3] for r in mine])):
             v = np.array([x for x in values if np.isfinite(x) and x > 0])
             if len(v) and v.max() > 10 * v.min():
-                axis("log")
+                scale("log")
+                plain = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}")  # 20, 50, 100: short labels
+                axis.set_minor_locator(matplotlib.ticker.LogLocator(subs=(2.0, 5.0)))
+                axis.set_major_formatter(plain)
+                axis.set_minor_formatter(plain)
         ax.set_xlabel(f"{METRIC['updates'].header} (median)")
         ax.set_ylabel(f"{METRIC['J_quad'].header} (median)")
         look.title(ax, scenario, panel=len(scen) > 1)
         ax.grid(alpha=0.3, which="both")
     fig.colorbar(sc, ax=axes[0].tolist(), label="violation rate")
+    fig.canvas.draw()  # final limits and layout before the labels are placed
+    for ax, scenario in zip(axes[0], scen):
+        place_labels(ax, [(r[2], r[3]) for r in rows if r[0] == scenario], [r[1] for r in rows if r[0] == scenario])
     return fig
+
+
+def place_labels(ax, points, texts) -> list:
+    """Annotate each point with its text at the first of LABEL_OFFSETS [pt] whose box stays inside the axes
+    and overlaps no earlier label and no marker; when none does, the one with the fewest overlaps."""
+    renderer = ax.figure.canvas.get_renderer()
+    inside = ax.get_window_extent(renderer)
+    markers = [ax.transData.transform(p) for p in points]
+    placed = []
+    for xy, text in zip(points, texts):
+        best = None
+        for dx, dy in LABEL_OFFSETS:
+            ann = ax.annotate(text, xy, xytext=(dx, dy), textcoords="offset points", fontsize="small",
+                              ha="left" if dx > 0 else "right" if dx < 0 else "center",
+                              va="bottom" if dy > 0 else "top" if dy < 0 else "center")
+            ann.set_in_layout(False)
+            box = ann.get_window_extent(renderer)
+            clash = (sum(box.overlaps(b) for b in placed) + sum(box.contains(*m) for m in markers)
+                     + (not (inside.x0 <= box.x0 and box.x1 <= inside.x1 and inside.y0 <= box.y0 and box.y1 <= inside.y1)))
+            if best is None or clash < best[0]:
+                if best is not None:
+                    best[1].remove()
+                best = (clash, ann, box)
+            else:
+                ann.remove()
+            if clash == 0:
+                break
+        placed.append(best[2])
+    return placed
 
 
 def plot_suite(out: Path, summary: pd.DataFrame, dest: Path | None = None, formats=FORMATS,

@@ -218,3 +218,42 @@ def test_run_selectors_resolve_to_the_right_run(results, capsys):
     listed = pd.read_csv(io.StringIO(capsys.readouterr().out))
     assert sorted(listed["run_id"]) == sorted(r["run_id"] for r in records)
     assert set(zip(listed["controller"], listed["seed"])) == {(r["controller_id"], r["seed"]) for r in records}
+
+
+def test_margin_axis_is_clipped_with_a_note_when_one_curve_dives():
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots()
+    t = np.linspace(0, 1, 50)
+    ax.plot(t, 0.1 - 0.05 * t)
+    ax.plot(t, 0.1 - 6.1 * t)  # a run that diverges to -6 m
+    assert plots.clip_margin_axis(ax, {"steady": 0.05, "diverging": -6.0}, 0.2) == ["diverging"]
+    assert ax.get_ylim() == pytest.approx((-0.2, 0.22))
+    note = [a for a in ax.texts if a.get_gid() == "off_scale"]
+    assert len(note) == 1 and note[0].get_text() == "off scale: diverging (min -6 m)"
+    fig2, ax2 = plt.subplots()
+    ax2.plot(t, -0.1 * t)
+    before = ax2.get_ylim()
+    assert plots.clip_margin_axis(ax2, {"a": -0.1}, 0.2) == [] and ax2.get_ylim() == before and not ax2.texts
+    plt.close(fig)
+    plt.close(fig2)
+
+
+def test_pareto_is_colour_blind_safe_and_its_labels_do_not_overlap():
+    """Six controllers, four of them at nearly the same point: every label inside the axes, none overlapping."""
+    rows = []
+    for c, (upd, jq, viol) in {"alpha_long_name": (100, 1.0, 0.0), "beta_long_name": (101, 1.01, 0.5),
+                               "gamma_long_name": (102, 0.99, 1.0), "delta_long_name": (100, 1.02, 0.0),
+                               "eps": (500, 3.0, 0.0), "zeta": (20, 0.2, 0.25)}.items():
+        for seed in range(2):
+            rows.append({"run_id": f"{c}{seed}", "scenario": "sc", "controller": c, "seed": seed, "status": "ok",
+                         "updates": upd, "J_quad": jq, "violated": seed < 2 * viol})
+    fig = plots.pareto_figure(pd.DataFrame(rows))
+    ax = fig.axes[0]
+    assert ax.collections[0].get_cmap().name == "cividis"
+    renderer = fig.canvas.get_renderer()
+    boxes = [a.get_window_extent(renderer) for a in ax.texts]
+    assert sorted(a.get_text() for a in ax.texts) == sorted({r["controller"] for r in rows})
+    inside = ax.get_window_extent(renderer)
+    for i, b in enumerate(boxes):
+        assert inside.x0 <= b.x0 and b.x1 <= inside.x1 and inside.y0 <= b.y0 and b.y1 <= inside.y1
+        assert not any(b.overlaps(o) for o in boxes[i + 1:])
