@@ -232,7 +232,8 @@ def cmd_table(args) -> int:
         text = latex_tables(lambda ms, title: stats.stats_table(desc, ms, violation=title == "safety"),
                             ["violated", *metrics], stats.STATS_NOTE, label)
     else:
-        text = render(*stats.stats_table(desc, metrics), args.format)
+        cells, bold = stats.stats_table(desc, metrics)
+        text = render(cells, args.format, bold)
     if pairs is not None:
         text += "\n" + render(stats.paired_table(pairs), args.format, note=stats.paired_note(pairs, args.baseline),
                               label=f"{label}-paired")

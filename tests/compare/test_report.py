@@ -3,6 +3,7 @@
 import shlex
 
 import pandas as pd
+import pytest
 
 from lanebench.compare import cli, provenance
 from lanebench.compare.metrics import TIMING
@@ -42,11 +43,17 @@ def test_report_has_tables_figures_provenance_and_a_working_command(tmp_path, ca
     pd.testing.assert_frame_equal(cols(out), cols(tmp_path / "again"))
 
 
-def test_table_stats_latex_marks_best(tmp_path, capsys):
-    suite = tmp_path / "rep.toml"
-    suite.write_text(SUITE)
-    out = tmp_path / "out"
-    assert cli.main(["run", str(suite), "--out", str(out), "--jobs", "1"]) == 0
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """The SUITE run once into a results folder (for the table tests)."""
+    root = tmp_path_factory.mktemp("rep")
+    (root / "rep.toml").write_text(SUITE)
+    assert cli.main(["run", str(root / "rep.toml"), "--out", str(root / "out"), "--jobs", "1"]) == 0
+    return root / "out"
+
+
+def test_table_stats_latex_marks_best(finished, capsys):
+    out = finished
     capsys.readouterr()
     assert cli.main(["table", str(out), "--stats", "--format", "latex", "--metrics", "updates"]) == 0
     tex = capsys.readouterr().out
@@ -54,17 +61,14 @@ def test_table_stats_latex_marks_best(tmp_path, capsys):
     assert r"\textbf{6 [6, 6]}" in tex and r"300 [300, 300]" in tex
 
 
-def test_stats_csv_is_numbers_that_round_trip_through_pandas(tmp_path, capsys):
+def test_stats_csv_is_numbers_that_round_trip_through_pandas(finished, capsys):
     import io
 
     import numpy as np
 
     from lanebench.compare import stats
     from lanebench.compare.tables import COMPARISON_NOTE, load_summary
-    suite = tmp_path / "rep.toml"
-    suite.write_text(SUITE)
-    out = tmp_path / "out"
-    assert cli.main(["run", str(suite), "--out", str(out), "--jobs", "1"]) == 0
+    out = finished
     capsys.readouterr()
     metrics = ["violated", "updates", "J_quad"]
     assert cli.main(["table", str(out), "--stats", "--format", "csv", "--metrics", *metrics]) == 0
