@@ -74,7 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     fal.add_argument("--format", choices=("md", "csv", "latex"), default="md", help="format of the printed table")
     fal.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
                      help="import MODULE first, as for run; repeatable")
-    plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
+    plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4 and inputs, or the suite's "
                           "margin and Pareto plots (PNG and PDF)")
     plot.add_argument("dir", type=Path)
     plot.add_argument("--run", metavar="RUN", help="one run: its id or CONTROLLER[/SCENARIO][@SEED] matching one "

@@ -6,6 +6,8 @@ One run (reads DIR/runs/<id>.json and DIR/traces/<id>.npz):
               the geometric lane in red, the largest excursion marked; the legend below the axes.
   states      Fig. 3: x, y, theta and their references over time.
   events      Fig. 4: cumulative number of control updates and the inter-event intervals.
+  inputs      v(t) and w(t) as applied (held, clipped to the box) against the actuator box; the steps
+              whose command the box clipped are marked.
 A suite (reads DIR/summary.csv and the traces):
   margin      lateral margin r_hw - |d| (geometric lane) over time per controller: median and
               the 10-90 % band over the runs, one panel per scenario; the axis is clipped at
@@ -219,7 +221,31 @@ def events_figure(record: dict, trace: dict, look: Look = Look()):
     return fig
 
 
-RUN_FIGURES = {"trajectory": trajectory_figure, "states": states_figure, "events": events_figure}
+def inputs_figure(record: dict, trace: dict, look: Look = Look()):
+    """v(t), w(t) applied (zero-order hold) against the actuator box (eq. 13); clipped steps marked."""
+    lim = Scenario.from_spec(record["scenario"]).limits
+    t, u, u_cmd = trace["t"], trace["u"], trace["u_cmd"]
+    steps = len(u)
+    fig, axes = plt.subplots(2, 1, figsize=look.figsize(6, 4.5), sharex=True)
+    for i, (ax, label, lo, hi) in enumerate(zip(axes, ("v [m/s]", "ω [rad/s]"), (lim.v_min, lim.w_min),
+                                                (lim.v_max, lim.w_max))):
+        ax.step(t[:steps], u[:, i], where="post", color="C0", lw=1.0, label="applied")
+        for bound, name in ((lo, "actuator box"), (hi, None)):
+            ax.axhline(bound, color="k", ls="--", lw=0.8, gid="limit", label=name)
+        clipped = u_cmd[:, i] != u[:, i]
+        if clipped.any():
+            ax.plot(t[:steps][clipped], u[clipped, i], "|", color="C3", ms=6, gid="saturated",
+                    label=f"clipped by the box ({clipped.mean():.1%} of steps)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize="small")
+    look.title(axes[0], _title(record))
+    axes[-1].set_xlabel("t [s]")
+    return fig
+
+
+RUN_FIGURES = {"trajectory": trajectory_figure, "states": states_figure, "events": events_figure,
+               "inputs": inputs_figure}
 
 
 def plot_run(out: Path, run_id: str, dest: Path | None = None, formats=FORMATS, look: Look = Look()) -> list[Path]:

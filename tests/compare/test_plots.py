@@ -37,7 +37,7 @@ def test_run_figures_written_with_labels(results):
     out, records = results
     rid = next(r["run_id"] for r in records if r["controller_id"] == "lqr_20hz")
     paths = plots.plot_run(out, rid)
-    assert sorted(p.name for p in paths) == sorted(f"{n}.{f}" for n in ("trajectory", "states", "events")
+    assert sorted(p.name for p in paths) == sorted(f"{n}.{f}" for n in ("trajectory", "states", "events", "inputs")
                                                    for f in ("png", "pdf"))
     for p in paths:
         head = p.read_bytes()[:8]
@@ -130,7 +130,7 @@ def test_every_written_pdf_embeds_truetype(results, tmp_path):
                     draws=[{}, {}, {}])
     written += plots.save(convergence_figure(search), tmp_path / "falsify")
     pdfs = [p for p in written if p.suffix == ".pdf"]
-    assert len(pdfs) == 6
+    assert len(pdfs) == 7
     for p in pdfs:
         subtypes = pdf_font_subtypes(p)
         assert subtypes and b"Type3" not in subtypes, (p.name, subtypes)
@@ -257,3 +257,23 @@ def test_pareto_is_colour_blind_safe_and_its_labels_do_not_overlap():
     for i, b in enumerate(boxes):
         assert inside.x0 <= b.x0 and b.x1 <= inside.x1 and inside.y0 <= b.y0 and b.y1 <= inside.y1
         assert not any(b.overlaps(o) for o in boxes[i + 1:])
+
+
+def test_inputs_figure_marks_the_clipped_steps(results):
+    """The fixture run's inputs with a hand-made command: steps 3 and 7 of v commanded beyond the box."""
+    import matplotlib.pyplot as plt
+    out, records = results
+    record, trace = plots.load_run(out, records[0]["run_id"])
+    lim = Scenario.from_spec(record["scenario"]).limits
+    u = np.clip(trace["u"], [lim.v_min, lim.w_min], [lim.v_max, lim.w_max])
+    u[[3, 7], 0] = lim.v_max
+    u_cmd = u.copy()
+    u_cmd[[3, 7], 0] = lim.v_max + 1.0
+    fig = plots.inputs_figure(record, {**trace, "u": u, "u_cmd": u_cmd})
+    v_ax, w_ax = fig.axes
+    marks = [a for a in v_ax.get_lines() if a.get_gid() == "saturated"]
+    np.testing.assert_array_equal(marks[0].get_xdata(), trace["t"][[3, 7]])
+    np.testing.assert_array_equal(marks[0].get_ydata(), [lim.v_max, lim.v_max])
+    assert not [a for a in w_ax.get_lines() if a.get_gid() == "saturated"]
+    assert sorted(a.get_ydata()[0] for a in v_ax.get_lines() if a.get_gid() == "limit") == [lim.v_min, lim.v_max]
+    plt.close(fig)
