@@ -398,7 +398,7 @@ def place_labels(ax, points, texts) -> list:
             ann.set_in_layout(False)
             box = ann.get_window_extent(renderer)
             clash = (sum(box.overlaps(b) for b in placed) + sum(box.contains(*m) for m in markers)
-                     + (not (inside.x0 <= box.x0 and box.x1 <= inside.x1 and inside.y0 <= box.y0 and box.y1 <= inside.y1)))
+                     + (not (inside.contains(box.x0, box.y0) and inside.contains(box.x1, box.y1))))
             if best is None or clash < best[0]:
                 if best is not None:
                     best[1].remove()

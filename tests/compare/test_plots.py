@@ -177,7 +177,8 @@ def test_trajectory_highlights_the_stretch_outside_the_lane():
     marker sits at the peak, 6 cm outside, t = 0.5 s."""
     from lanebench.plants import Limits, make_reference
     scenario = Scenario(reference=make_reference("sine", speed=0.5, amplitude=0.0, wavelength=4.0),
-                        lane_half_width=0.2, x0=(0.0, 0.0, 0.0), horizon=1.0, dt=0.01, limits=Limits(-1.0, 1.0, -1.0, 1.0))
+                        lane_half_width=0.2, x0=(0.0, 0.0, 0.0), horizon=1.0, dt=0.01,
+                        limits=Limits(-1.0, 1.0, -1.0, 1.0))
     t = np.arange(101) * 0.01
     y = 0.26 * np.sin(np.pi * t)
     trace = {"t": t, "x": np.column_stack([0.5 * t, y, np.zeros_like(t)]), "updated": np.ones(100, bool)}
