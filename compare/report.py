@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from lanebench import __version__
 from lanebench.compare import falsify, plots, stats
 from lanebench.compare.metrics import METRIC
 from lanebench.compare.store import INVOCATION, atomic_write, read_runs
@@ -39,6 +40,29 @@ def reproduce_command(out: Path, suite_name: str) -> str:
     if info.get("only"):
         cmd += ["--only", *info["only"]]
     return " ".join(shlex.quote(c) for c in cmd)
+
+
+FIGURE_CAPTIONS = {
+    "margin": "Lateral margin r_hw - |d| on the geometric lane over time per controller: median and "
+              f"{plots.BAND[0]}-{plots.BAND[1]} % band over the runs, one panel per scenario; below 0 the robot "
+              "is outside the lane.",
+    "pareto": "Median control updates against median J_quad per controller, one panel per scenario; "
+              "colour: violation rate (fraction of runs).",
+}
+
+
+def _citation(out: Path) -> list[str]:
+    """How to cite these results: lanebench version and source hash, the suite file and its SHA-256."""
+    runs = read_runs(out)
+    sources = Counter((r.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")
+                      for r in runs)
+    line = (f"Results of lanebench {__version__} (sources SHA-256 `{sources.most_common(1)[0][0]}`)"
+            if sources else f"Results of lanebench {__version__}")
+    inv = Path(out) / INVOCATION
+    if inv.is_file():
+        info = json.loads(inv.read_text())
+        line += f" on the suite `{Path(info['suite']).name}` (file SHA-256 `{info['suite_sha256']}`)"
+    return [line + "; package versions and platform under Provenance, the command under Reproduce."]
 
 
 def _provenance(out: Path) -> list[str]:
@@ -92,7 +116,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     others = [m for m in metrics if METRIC[m].group != "safety"]
     higher = [m for m in metrics if METRIC[m].higher_is_better]
     pairs = stats.paired(summary, baseline, metrics) if len(controllers) > 1 else pd.DataFrame()
-    figures = plots.plot_suite(out, summary, out / "figures")
+    figures = plots.plot_suite(out, summary, out / "figures", look=plots.Look("paper"))
     rel = lambda p: Path(os.path.relpath(Path(p).resolve(), dest.parent.resolve())).as_posix()  # noqa: E731
     lines = [f"# lanebench report: {out.name}", "",
              "Per (scenario, controller): `n` runs with metrics (status ok or diverged; errored runs have none) "
@@ -110,10 +134,12 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     lines += ["## Figures", ""]
     for path in figures:
         if path.suffix == ".png":
-            lines += [f"![{path.stem}]({rel(path)})", f"({path.stem}: [PDF]({rel(path.with_suffix('.pdf'))}))", ""]
+            caption = FIGURE_CAPTIONS[path.stem]
+            lines += [f"![{caption}]({rel(path)})", f"*{caption}* ([PDF]({rel(path.with_suffix('.pdf'))}))", ""]
     for folder in (out, out / "falsify"):  # `lanebench falsify` writes into DIR/falsify by default
         lines += falsify.report_lines(folder, dest.parent)
-    lines += ["## Provenance", "", *_provenance(out), "", "## Reproduce", "", "```sh",
+    lines += ["## How to cite", "", *_citation(out), "", "## Provenance", "", *_provenance(out), "", "## Reproduce",
+              "", "```sh",
               reproduce_command(out, str(summary["suite"].iloc[0])), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
               "```", "",
               "Run results depend only on the suite (its runs' seeds derive from the suite seed and each run's "

@@ -1,5 +1,6 @@
 """lanebench report: one Markdown file whose command reproduces the results."""
 
+import json
 import shlex
 
 import pandas as pd
@@ -30,6 +31,12 @@ def test_report_has_tables_figures_provenance_and_a_working_command(tmp_path, ca
     assert "| ellipse | lqr | 3 |" in text  # n = 3 runs summarised per cell
     for fig in ("figures/margin.png", "figures/pareto.png", "figures/margin.pdf"):
         assert fig in text and (out / fig).is_file()
+    # paper style: 3.5 in at 300 dpi (bbox_inches="tight" trims or grows it a little), captions in the report
+    width = int.from_bytes((out / "figures/margin.png").read_bytes()[16:20], "big")
+    assert 900 < width < 1200, width
+    assert "*Lateral margin r_hw - |d| on the geometric lane over time per controller" in text
+    sha = json.loads((out / "invocation.json").read_text())["suite_sha256"]
+    assert "## How to cite" in text and f"suite `rep.toml` (file SHA-256 `{sha}`)" in text
     assert "runs: 6 (ok: 6)" in text
     source = provenance.lanebench_fingerprint()["source_sha256"]
     assert f"- lanebench sources (SHA-256 in the code fingerprint) `{source}`: 6 runs" in text
