@@ -48,6 +48,8 @@ def _parser() -> argparse.ArgumentParser:
     table.add_argument("--stats", action="store_true", help="mean [bootstrap 95%% CI], median and violation rate "
                        "[Wilson 95%%] per (scenario, controller), best per column in bold; with --format csv "
                        "numbers (<metric>_mean, _ci_lo, _ci_hi, _median, _n)")
+    table.add_argument("--ci", choices=("percentile", "bca"), default="percentile", help="with --stats: the "
+                       "bootstrap CI of the mean, percentile (default) or bias-corrected and accelerated (scipy)")
     table.add_argument("--ids", action="store_true", help="one row per run: scenario, controller, seed, status, "
                        "run id (for plot --run)")
     table.add_argument("--baseline", metavar="ID", help="with --stats: also the paired comparison (Wilcoxon "
@@ -224,13 +226,13 @@ def cmd_table(args) -> int:
     from lanebench.compare import stats
     metrics = args.metrics or stats.STAT_METRICS
     pairs = stats.paired(summary, args.baseline, metrics) if args.baseline else None  # fails before printing
-    desc = stats.describe(summary, metrics)
+    desc = stats.describe(summary, metrics, ci=args.ci)
     if args.format == "csv":  # numbers, one table: the statistics, or with --baseline the paired comparison
         print((desc if pairs is None else pairs).to_csv(index=False), end="")
         return 0
     if args.format == "latex":  # the violation rate heads the safety table, which is always there
         text = latex_tables(lambda ms, title: stats.stats_table(desc, ms, violation=title == "safety"),
-                            ["violated", *metrics], stats.STATS_NOTE, label)
+                            ["violated", *metrics], stats.stats_note(args.ci), label)
     else:
         cells, bold = stats.stats_table(desc, metrics)
         text = render(cells, args.format, bold)

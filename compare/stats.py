@@ -57,6 +57,26 @@ def bootstrap_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTST
     return float(lo), float(hi)
 
 
+def bca_ci(values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES,
+           seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """Bias-corrected and accelerated (BCa) bootstrap interval of the mean: scipy.stats.bootstrap with
+    method="BCa", ``resamples`` resamples from numpy's generator seeded with ``seed``. The degenerate
+    cases as in ``bootstrap_ci`` (NaN for none or a non-finite value; a constant sample is its value)."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0 or not np.isfinite(x).all():
+        return math.nan, math.nan
+    if x.size == 1 or np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    with warnings.catch_warnings():  # scipy warns when the acceleration is undefined; the interval says NaN
+        warnings.simplefilter("ignore")
+        ci = sps.bootstrap((x,), np.mean, n_resamples=resamples, confidence_level=confidence, method="BCa",
+                           random_state=np.random.default_rng(seed)).confidence_interval
+    return float(ci.low), float(ci.high)
+
+
+CI_METHODS = {"percentile": bootstrap_ci, "bca": bca_ci}  # table --stats --ci
+
+
 def wilson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion k/n (NaN, NaN for n = 0), scipy's
     ``binomtest(k, n).proportion_ci(method="wilson")``:
@@ -91,9 +111,12 @@ def bh_adjust(p) -> np.ndarray:
     return out
 
 
-STATS_NOTE = (f"Per (scenario, controller): n runs with metrics (status ok or diverged); mean with a "
-              f"percentile-bootstrap {CONFIDENCE:.0%} CI, median; violation rate (fraction of runs) with the Wilson "
-              f"{CONFIDENCE:.0%} interval; bold: best of the column within its scenario.")
+def stats_note(ci: str = "percentile") -> str:
+    """What the cells of the statistics table are (its caption)."""
+    method = {"percentile": "percentile", "bca": "BCa"}[ci]
+    return (f"Per (scenario, controller): n runs with metrics (status ok or diverged); mean with a {method}-bootstrap "
+            f"{CONFIDENCE:.0%} CI ({BOOTSTRAP_RESAMPLES} resamples), median; violation rate (fraction of runs) with "
+            f"the Wilson {CONFIDENCE:.0%} interval; bold: best of the column within its scenario.")
 
 
 def _summarised(metrics) -> list[str]:
@@ -138,10 +161,12 @@ def _groups(summary: pd.DataFrame):
         yield key, group, done.loc[done.index.intersection(group.index)]
 
 
-def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_SEED) -> pd.DataFrame:
+def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_SEED,
+             ci: str = "percentile") -> pd.DataFrame:
     """One row per (scenario, controller): runs, failed, n (runs with metrics), the violation rate
     with its Wilson interval, and <metric>_mean, _ci_lo, _ci_hi, _median, _n (values summarised) for
-    each metric that is not a rate (``violated`` is the violation_* columns). All numbers."""
+    each metric that is not a rate (``violated`` is the violation_* columns). All numbers. ``ci``: the
+    bootstrap interval of the mean, ``percentile`` (default) or ``bca``."""
     check_metrics(summary, metrics)
     rows = []
     for (scenario, controller), group, done in _groups(summary):
@@ -155,7 +180,7 @@ def describe(summary: pd.DataFrame, metrics=STAT_METRICS, seed: int = BOOTSTRAP_
             x = numeric(done[m])
             x = x[~np.isnan(x)]
             row[f"{m}_mean"] = float(x.mean()) if x.size else math.nan
-            row[f"{m}_ci_lo"], row[f"{m}_ci_hi"] = bootstrap_ci(x, seed=seed)
+            row[f"{m}_ci_lo"], row[f"{m}_ci_hi"] = CI_METHODS[ci](x, seed=seed)
             row[f"{m}_median"] = float(np.median(x)) if x.size else math.nan
             row[f"{m}_n"] = int(x.size)
         rows.append(row)

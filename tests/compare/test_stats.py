@@ -203,7 +203,7 @@ def test_latex_tables_compile_without_overfull_boxes(tmp_path):
     pairs = stats.paired(summary, "base", metrics)
     tables = [latex_tables(lambda ms, _: (comparison(summary, ms), None), metrics, "Medians.", "tab:plain"),
               latex_tables(lambda ms, t: stats.stats_table(desc, ms, violation=t == "safety"), ["violated", *metrics],
-                           stats.STATS_NOTE, "tab:stats"),
+                           stats.stats_note(), "tab:stats"),
               render(stats.paired_table(pairs), "latex", note=stats.paired_note(pairs, "base"), label="tab:paired")]
     doc = "\n".join([r"\documentclass{article}", LATEX_PREAMBLE, r"\begin{document}", *tables, r"\end{document}"])
     (tmp_path / "t.tex").write_text(doc)
@@ -212,3 +212,33 @@ def test_latex_tables_compile_without_overfull_boxes(tmp_path):
     log = (tmp_path / "t.log").read_text(errors="replace")
     assert proc.returncode == 0, log[-2000:]
     assert "Overfull" not in log
+
+
+def bca_by_hand(x, resamples, rng, c=0.95):
+    """Efron's BCa written out: bias z0 from the bootstrap means, acceleration a from the jackknife,
+    the percentiles Phi(z0 + (z0 + z) / (1 - a (z0 + z))) of the bootstrap means for z = -+ z_(1+c)/2."""
+    boot = x[rng.integers(0, x.size, (resamples, x.size))].mean(axis=1)
+    z0 = sps.norm.ppf((boot < x.mean()).mean())
+    jack = (x.sum() - x) / (x.size - 1)
+    d = jack.mean() - jack
+    a = (d ** 3).sum() / (6 * (d ** 2).sum() ** 1.5)
+    z = sps.norm.ppf([(1 - c) / 2, (1 + c) / 2])
+    return tuple(np.percentile(boot, 100 * sps.norm.cdf(z0 + (z0 + z) / (1 - a * (z0 + z)))))
+
+
+def test_bca_interval_matches_the_formula_written_out():
+    """A skewed sample (exponential, n = 60): scipy's BCa (stats.bca_ci) against the formula with its own
+    bootstrap draws; two Monte Carlo estimates of the same endpoints agree within 6 % of the standard error
+    (about 3 sd of their Monte Carlo difference; the percentile interval is 10-20 % away).
+    BCa moves the interval up against the percentile one (right skew)."""
+    x = np.random.default_rng(5).exponential(2.0, 60)
+    se = x.std(ddof=1) / math.sqrt(x.size)
+    bca = stats.bca_ci(x, resamples=40000, seed=3)
+    assert bca == pytest.approx(bca_by_hand(x, 40000, np.random.default_rng(11)), abs=0.06 * se)
+    pct = stats.bootstrap_ci(x, resamples=40000, seed=3)
+    assert bca[0] > pct[0] and bca[1] > pct[1]
+    assert stats.bca_ci([2.5, 2.5]) == (2.5, 2.5) and all(math.isnan(v) for v in stats.bca_ci([1.0, math.inf]))
+    summary = make_summary()
+    desc = stats.describe(summary, ("J_quad",), ci="bca").set_index("controller")
+    base = summary.loc[summary["controller"] == "base", "J_quad"].to_numpy(float)
+    assert (desc.loc["base", "J_quad_ci_lo"], desc.loc["base", "J_quad_ci_hi"]) == stats.bca_ci(base)
