@@ -81,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("dir", type=Path)
     plot.add_argument("--run", metavar="RUN", help="one run: its id or CONTROLLER[/SCENARIO][@SEED] matching one "
                       "run; its trajectory, states and events figures")
+    plot.add_argument("--overlay", metavar="SCENARIO[@SEED]", help="every controller's path for one scenario and "
+                      "seed (default: its first seed) in one lane -> overlay_<scenario>_seed<seed>")
     plot.add_argument("--dest", type=Path, help="output folder (default: DIR/figures[/ID])")
     plot.add_argument("--format", nargs="+", choices=("png", "pdf"), default=["png", "pdf"])
     plot.add_argument("--style", default="default", help="default, or paper: 8 pt text, single column "
@@ -253,7 +255,11 @@ def cmd_plot(args) -> int:
     from lanebench.compare import plots
     from lanebench.compare.tables import load_summary, resolve_run
     look = plots.Look(args.style, plots.width_arg(args.width) if args.width else None)
-    if args.run:
+    if args.run and args.overlay:
+        raise LanebenchError("--overlay: not with --run")
+    if args.overlay:
+        paths = plots.plot_overlay(args.dir, load_summary(args.dir), args.overlay, args.dest, tuple(args.format), look)
+    elif args.run:
         run_id = resolve_run(load_summary(args.dir), args.run)
         paths = plots.plot_run(args.dir, run_id, args.dest, tuple(args.format), look)
     else:

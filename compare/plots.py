@@ -8,6 +8,7 @@ One run (reads DIR/runs/<id>.json and DIR/traces/<id>.npz):
   events      Fig. 4: cumulative number of control updates and the inter-event intervals.
   inputs      v(t) and w(t) as applied (held, clipped to the box) against the actuator box; the steps
               whose command the box clipped are marked.
+  overlay     every controller's path for one scenario and seed in one lane (``plot --overlay``).
 A suite (reads DIR/summary.csv and the traces):
   margin      lateral margin r_hw - |d| (geometric lane) over time per controller: median and
               the 10-90 % band over the runs, one panel per scenario; the axis is clipped at
@@ -152,11 +153,9 @@ def outside_mask(margins: np.ndarray) -> np.ndarray:
     return grown
 
 
-def trajectory_figure(record: dict, trace: dict, look: Look = Look()):
-    """Fig. 2: the robot's path in the lane, the stretches outside it (geometric lane) highlighted."""
-    scenario = Scenario.from_spec(record["scenario"])
+def _lane_axes(scenario: Scenario, t_end: float, look: Look):
+    """A figure with the reference centreline and both lane boundaries drawn up to t_end [s]."""
     ref = scenario.reference
-    t_end = float(trace["t"][-1]) if len(trace["t"]) > 1 else scenario.horizon
     span = min(t_end, ref.period) if ref.closed else t_end
     s = np.linspace(0.0, span if span > 0 else ref.period, BOUNDARY_POINTS)
     c, left, right = lane_boundaries(ref, scenario.lane_half_width, s)
@@ -164,23 +163,59 @@ def trajectory_figure(record: dict, trace: dict, look: Look = Look()):
     ax.plot(c[:, 0], c[:, 1], "--", color="0.5", lw=1, label="reference (centreline)")
     ax.plot(left[:, 0], left[:, 1], "k-", lw=1.2, label=f"lane boundary (r_hw = {scenario.lane_half_width:g} m)")
     ax.plot(right[:, 0], right[:, 1], "k-", lw=1.2)
-    x = trace["x"]
-    ax.plot(x[:, 0], x[:, 1], color="C0", lw=1.4, label="robot")
-    ax.plot(x[0, 0], x[0, 1], "o", color="C0", mfc="white", ms=5, label="start")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    return fig, ax
+
+
+def _path(ax, scenario: Scenario, x: np.ndarray, color: str, name: str, outside_color: str, prefix: str = ""):
+    """The path x (n, 3), its start, and (when it leaves the lane) the stretches outside in
+    ``outside_color`` and the largest excursion marked; gids ``<prefix>outside``, ``<prefix>max_excursion``."""
+    ax.plot(x[:, 0], x[:, 1], color=color, lw=1.4, label=name, gid=f"{prefix}path")
+    ax.plot(x[0, 0], x[0, 1], "o", color=color, mfc="white", ms=5, label=None if prefix else "start")
     margins = scenario.lane.margins(x)
     if (margins < 0).any():
         shown = np.where(outside_mask(margins)[:, None], x[:, :2], np.nan)
         dt = scenario.dt
-        ax.plot(shown[:, 0], shown[:, 1], color="C3", lw=2.6, solid_capstyle="round", gid="outside",
-                label=f"outside the lane ({(margins[:-1] < 0).sum() * dt:.3g} s)")
+        ax.plot(shown[:, 0], shown[:, 1], color=outside_color, lw=2.6, solid_capstyle="round", gid=f"{prefix}outside",
+                label=f"{prefix}outside the lane ({(margins[:-1] < 0).sum() * dt:.3g} s)")
         k = int(np.argmin(margins))
-        ax.plot(x[k, 0], x[k, 1], "X", color="C3", mec="k", mew=0.6, ms=8, gid="max_excursion",
-                label=f"max excursion {-margins[k] * 100:.3g} cm (t = {k * dt:.3g} s)")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
+        ax.plot(x[k, 0], x[k, 1], "X", color=outside_color, mec="k", mew=0.6, ms=8, gid=f"{prefix}max_excursion",
+                label=f"{prefix}max excursion {-margins[k] * 100:.3g} cm (t = {k * dt:.3g} s)")
+
+
+def _t_end(trace: dict, scenario: Scenario) -> float:
+    return float(trace["t"][-1]) if len(trace["t"]) > 1 else scenario.horizon
+
+
+def trajectory_figure(record: dict, trace: dict, look: Look = Look()):
+    """Fig. 2: the robot's path in the lane, the stretches outside it (geometric lane) highlighted."""
+    scenario = Scenario.from_spec(record["scenario"])
+    fig, ax = _lane_axes(scenario, _t_end(trace, scenario), look)
+    _path(ax, scenario, trace["x"], "C0", "robot", "C3")
     look.title(ax, _title(record))
     fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2)  # never over the path
+    return fig
+
+
+def overlay_figure(out: Path, summary: pd.DataFrame, scenario_id: str, seed: int, look: Look = Look()):
+    """Every controller's path for one scenario and seed in one lane (the same initial state, noise and
+    disturbance); a path's stretches outside the lane thick in its own colour, its largest excursion marked."""
+    rows = summary[(summary["scenario"] == scenario_id) & (summary["seed"] == seed) & (summary["status"] != "error")]
+    if rows.empty:
+        raise LanebenchError(f"--overlay: no finished run of scenario {scenario_id!r} with seed {seed} in {out}")
+    if rows["controller"].duplicated().any():
+        raise LanebenchError(f"--overlay: scenario {scenario_id!r} seed {seed} has several runs per controller "
+                             "(sweep cases); pick runs with plot --run")
+    loaded = [load_run(out, rid) for rid in rows["run_id"]]
+    scenario = Scenario.from_spec(loaded[0][0]["scenario"])
+    fig, ax = _lane_axes(scenario, max(_t_end(tr, scenario) for _, tr in loaded), look)
+    for i, (record, trace) in enumerate(loaded):
+        _path(ax, Scenario.from_spec(record["scenario"]), trace["x"], f"C{i}", record["controller_id"], f"C{i}",
+              prefix=f"{record['controller_id']}: ")
+    look.title(ax, f"{scenario_id} / seed {seed}")
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2)
     return fig
 
 
@@ -257,6 +292,25 @@ def plot_run(out: Path, run_id: str, dest: Path | None = None, formats=FORMATS, 
         for name, make in RUN_FIGURES.items():
             paths += save(make(record, trace, look), dest / name, formats)
     return paths
+
+
+def plot_overlay(out: Path, summary: pd.DataFrame, selector: str, dest: Path | None = None, formats=FORMATS,
+                 look: Look = Look()) -> list[Path]:
+    """The overlay of ``SCENARIO[@SEED]`` (default: the scenario's first seed) into ``dest`` (default
+    DIR/figures/) as overlay_<scenario>_seed<seed>."""
+    scenario_id, _, seed_text = selector.partition("@")
+    seeds = summary.loc[summary["scenario"] == scenario_id, "seed"]
+    if seeds.empty:
+        raise LanebenchError(f"--overlay: no scenario {scenario_id!r} in {out}; known: "
+                             f"{', '.join(dict.fromkeys(summary['scenario']))}")
+    try:
+        seed = int(seed_text) if seed_text else int(seeds.iloc[0])
+    except ValueError:
+        raise LanebenchError(f"--overlay: seed {seed_text!r} in {selector!r} is not an integer") from None
+    dest = Path(dest) if dest else Path(out) / "figures"
+    with look.context():
+        return save(overlay_figure(out, summary, scenario_id, seed, look), dest / f"overlay_{scenario_id}_seed{seed}",
+                    formats)
 
 
 def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:

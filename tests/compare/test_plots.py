@@ -278,3 +278,20 @@ def test_inputs_figure_marks_the_clipped_steps(results):
     assert not [a for a in w_ax.get_lines() if a.get_gid() == "saturated"]
     assert sorted(a.get_ydata()[0] for a in v_ax.get_lines() if a.get_gid() == "limit") == [lim.v_min, lim.v_max]
     plt.close(fig)
+
+
+def test_overlay_draws_every_controller_of_one_scenario_and_seed(results, tmp_path, capsys):
+    from lanebench.compare.cli import main
+    out, records = results
+    seed = records[0]["seed"]
+    mine = {r["controller_id"]: r for r in records if r["seed"] == seed}
+    assert len(mine) == 2  # lqr and lqr_20hz share each seed
+    fig = plots.overlay_figure(out, load_summary(out), "ellipse", seed)
+    paths = {a.get_gid()[:-len(": path")]: a for a in fig.axes[0].get_lines() if (a.get_gid() or "").endswith("path")}
+    assert set(paths) == set(mine)
+    for controller, r in mine.items():
+        np.testing.assert_array_equal(paths[controller].get_xdata(), load_trace(out, r["run_id"])["x"][:, 0])
+    assert main(["plot", str(out), "--overlay", f"ellipse@{seed}", "--dest", str(tmp_path), "--format", "pdf"]) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path / f"overlay_ellipse_seed{seed}.pdf")
+    assert main(["plot", str(out), "--overlay", "nowhere"]) == 2
+    assert "no scenario 'nowhere'" in capsys.readouterr().err
