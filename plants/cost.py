@@ -54,6 +54,37 @@ def bounded_barrier(h: float, r_hw: float, k_p: float = K_P, c: float = C) -> tu
     return s, k_p * s / den, k_p * (ds * den - s) / (den * den)
 
 
+def held_schedule(h: float, r_hw: float) -> tuple[float, float]:
+    """The printed s(h) inside the lane (h >= 0), held at s(0) = 1 outside it, and ds/dh [1/m] (C^1 at h = 0)."""
+    return schedule(h, r_hw) if h >= 0.0 else (1.0, 0.0)
+
+
+def quadratic_schedule(h: float, r: float) -> tuple[float, float]:
+    """s(h) = (1 - h/r)^2 for h <= r (0 above) and ds/dh [1/m]: 1 at the lane edge, 0 at the centre (h = r)."""
+    if h >= r:
+        return 0.0, 0.0
+    q = 1.0 - h / r
+    return q * q, -2.0 * q / r
+
+
+SCHEDULES = {"cosine": schedule, "held": held_schedule, "quadratic": quadratic_schedule}
+"""s(h) by et_adp's ``schedule`` name: the printed one and the two repaired ones."""
+
+
+def repaired_barrier(h: float, r: float, k_p: float = K_P, c: float = C,
+                     s_of_h=held_schedule) -> tuple[float, float, float]:
+    """(s(h), B_bound, dB_bound/dh [1/m]) with B_bound = k_p s(h) / (h + c) for h >= 0 and
+    k_p s(h) (1 - h/c) / c for h < 0 (the tangent line of 1/(h + c) at 0): C^1, and decreasing in h
+    everywhere for a non-increasing s (``held_schedule``, ``quadratic_schedule``). The printed
+    ``bounded_barrier`` instead turns outwards 8.2 mm outside the lane (r = 0.2 m, k_p = 3.5, c = 1)."""
+    s, ds = s_of_h(h, r)
+    if h >= 0.0:
+        inv, dinv = 1.0 / (h + c), -1.0 / ((h + c) * (h + c))
+    else:
+        inv, dinv = (1.0 - h / c) / c, -1.0 / (c * c)
+    return s, k_p * s * inv, k_p * (ds * inv + s * dinv)
+
+
 def barrier_penalty(h: np.ndarray, r_hw: float, k_p: float = K_P) -> np.ndarray:
     """B = k_p s(h) / h (Sec. IV-C) per sample of h (n,) [m]; inf where h <= 0 (outside the lane)."""
     hp = np.where(h > 0, h, 1.0)
