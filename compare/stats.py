@@ -88,18 +88,6 @@ def wilson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float
     return float(ci.low), float(ci.high)
 
 
-def mcnemar_exact(a, b) -> tuple[int, int, float]:
-    """Exact McNemar test of paired binary outcomes a, b (e.g. lane left per seed under two rows):
-    (n_ab, n_ba, two-sided p), n_ab = pairs with a true and b false; p = scipy's exact binomial test of
-    n_ab successes in n_ab + n_ba trials at 1/2 (1 when there is no discordant pair)."""
-    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
-    if a.shape != b.shape:
-        raise LanebenchError(f"McNemar: {a.size} and {b.size} outcomes are not paired")
-    n_ab, n_ba = int((a & ~b).sum()), int((~a & b).sum())
-    p = float(sps.binomtest(n_ab, n_ab + n_ba, 0.5).pvalue) if n_ab + n_ba else 1.0
-    return n_ab, n_ba, p
-
-
 def bh_adjust(p) -> np.ndarray:
     """Benjamini-Hochberg adjusted p-values (scipy.stats.false_discovery_control) over the finite
     entries of ``p``; NaN stays NaN and does not count as a test."""

@@ -77,15 +77,6 @@ def test_wilson_is_the_closed_form_to_1e15():
     assert worst < 1e-15
 
 
-def test_mcnemar_exact_hand_case():
-    """10 pairs: 1 pair only a violated, 5 pairs only b, 4 concordant. Exact two-sided p = 2 P(X <= 1),
-    X ~ Bin(6, 1/2) = 2 (1 + 6) / 64 = 14/64."""
-    a = [1, 0, 0, 0, 0, 0, 1, 1, 0, 0]
-    b = [0, 1, 1, 1, 1, 1, 1, 1, 0, 0]
-    assert stats.mcnemar_exact(a, b) == (1, 5, pytest.approx(14 / 64, rel=1e-12))
-    assert stats.mcnemar_exact([1, 0], [1, 0]) == (0, 0, 1.0)
-
-
 def test_bh_adjust_hand_case():
     """Benjamini-Hochberg on p = (0.01, 0.04, 0.03, 0.5) (m = 4): sorted 0.01, 0.03, 0.04, 0.5 times m/rank
     = 0.04, 0.06, 0.0533, 0.5, then the running minimum from the top: 0.04, 0.0533, 0.0533, 0.5."""
