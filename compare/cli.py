@@ -83,6 +83,8 @@ def _parser() -> argparse.ArgumentParser:
                       "run; its trajectory, states and events figures")
     plot.add_argument("--overlay", metavar="SCENARIO[@SEED]", help="every controller's path for one scenario and "
                       "seed (default: its first seed) in one lane -> overlay_<scenario>_seed<seed>")
+    plot.add_argument("--animate", action="store_true", help="with --run: also trajectory.gif, the robot moving "
+                      "along its path (100 frames, Pillow)")
     plot.add_argument("--dest", type=Path, help="output folder (default: DIR/figures[/ID])")
     plot.add_argument("--format", nargs="+", choices=("png", "pdf"), default=["png", "pdf"])
     plot.add_argument("--style", default="default", help="default, or paper: 8 pt text, single column "
@@ -257,11 +259,15 @@ def cmd_plot(args) -> int:
     look = plots.Look(args.style, plots.width_arg(args.width) if args.width else None)
     if args.run and args.overlay:
         raise LanebenchError("--overlay: not with --run")
+    if args.animate and not args.run:
+        raise LanebenchError("--animate: needs --run")
     if args.overlay:
         paths = plots.plot_overlay(args.dir, load_summary(args.dir), args.overlay, args.dest, tuple(args.format), look)
     elif args.run:
         run_id = resolve_run(load_summary(args.dir), args.run)
         paths = plots.plot_run(args.dir, run_id, args.dest, tuple(args.format), look)
+        if args.animate:
+            paths.append(plots.animate_run(args.dir, run_id, args.dest, look=look))
     else:
         paths = plots.plot_suite(args.dir, load_summary(args.dir), args.dest, tuple(args.format), look)
     for path in paths:

@@ -9,6 +9,7 @@ One run (reads DIR/runs/<id>.json and DIR/traces/<id>.npz):
   inputs      v(t) and w(t) as applied (held, clipped to the box) against the actuator box; the steps
               whose command the box clipped are marked.
   overlay     every controller's path for one scenario and seed in one lane (``plot --overlay``).
+  animation   one run's trajectory figure with the robot moving along its path (``plot --animate``, GIF).
 A suite (reads DIR/summary.csv and the traces):
   margin      lateral margin r_hw - |d| (geometric lane) over time per controller: median and
               the 10-90 % band over the runs, one panel per scenario; the axis is clipped at
@@ -292,6 +293,38 @@ def plot_run(out: Path, run_id: str, dest: Path | None = None, formats=FORMATS, 
         for name, make in RUN_FIGURES.items():
             paths += save(make(record, trace, look), dest / name, formats)
     return paths
+
+
+ANIMATION_FRAMES = 100
+ANIMATION_FPS = 20
+
+
+def animate_run(out: Path, run_id: str, dest: Path | None = None, frames: int = ANIMATION_FRAMES,
+                look: Look = Look()) -> Path:
+    """The trajectory figure of one run with the robot (a dot and its path so far) moving along it, as
+    ``frames`` evenly spaced samples at ANIMATION_FPS into dest/trajectory.gif (Pillow)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    record, trace = load_run(out, run_id)
+    dest = Path(dest) if dest else Path(out) / "figures" / run_id
+    dest.mkdir(parents=True, exist_ok=True)
+    path = dest / "trajectory.gif"
+    x = trace["x"]
+    ks = np.unique(np.linspace(0, len(x) - 1, frames).round().astype(int))
+    with look.context():
+        fig = trajectory_figure(record, trace, look)
+        ax = fig.axes[0]
+        trail, = ax.plot([], [], color="C1", lw=2.0, gid="trail")
+        robot, = ax.plot([], [], "o", color="C1", mec="k", ms=6, gid="robot")
+
+        def frame(k):
+            trail.set_data(x[:k + 1, 0], x[:k + 1, 1])
+            robot.set_data([x[k, 0]], [x[k, 1]])
+            return trail, robot
+
+        FuncAnimation(fig, frame, frames=ks, blit=False).save(path, writer=PillowWriter(fps=ANIMATION_FPS))
+    plt.close(fig)
+    return path
 
 
 def plot_overlay(out: Path, summary: pd.DataFrame, selector: str, dest: Path | None = None, formats=FORMATS,

@@ -295,3 +295,16 @@ def test_overlay_draws_every_controller_of_one_scenario_and_seed(results, tmp_pa
     assert capsys.readouterr().out.strip() == str(tmp_path / f"overlay_ellipse_seed{seed}.pdf")
     assert main(["plot", str(out), "--overlay", "nowhere"]) == 2
     assert "no scenario 'nowhere'" in capsys.readouterr().err
+
+
+def test_animation_gif_has_one_frame_per_sample_and_the_robot_moves(results, tmp_path):
+    from PIL import Image
+    out, records = results
+    path = plots.animate_run(out, records[0]["run_id"], tmp_path, frames=12)
+    assert path.read_bytes()[:6] == b"GIF89a"
+    with Image.open(path) as gif:
+        assert gif.n_frames == 12
+        first = np.asarray(gif.convert("RGB"))
+        gif.seek(11)
+        last = np.asarray(gif.convert("RGB"))
+    assert (first != last).any()
