@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
                        "numbers (<metric>_mean, _ci_lo, _ci_hi, _median, _n)")
     table.add_argument("--ci", choices=("percentile", "bca"), default="percentile", help="with --stats: the "
                        "bootstrap CI of the mean, percentile (default) or bias-corrected and accelerated (scipy)")
+    table.add_argument("--layout", choices=("wide", "long"), default="wide", help="with --stats: wide (a row per "
+                       "scenario and controller, in LaTeX one table per metric group) or long (a row per metric)")
     table.add_argument("--ids", action="store_true", help="one row per run: scenario, controller, seed, status, "
                        "run id (for plot --run)")
     table.add_argument("--baseline", metavar="ID", help="with --stats: also the paired comparison (Wilcoxon "
@@ -209,6 +211,8 @@ def cmd_list(args) -> int:
 def cmd_table(args) -> int:
     from lanebench.compare.tables import (COMPARISON_NOTE, DEFAULT_METRICS, comparison, latex_tables, load_summary,
                                           render, run_table)
+    if args.layout != "wide" and not args.stats:
+        raise LanebenchError("--layout: needs --stats")
     if args.ids and (args.stats or args.metrics):
         raise LanebenchError("--ids: lists the runs; not with --stats or --metrics")
     if args.baseline and not args.stats:
@@ -234,7 +238,10 @@ def cmd_table(args) -> int:
     if args.format == "csv":  # numbers, one table: the statistics, or with --baseline the paired comparison
         print((desc if pairs is None else pairs).to_csv(index=False), end="")
         return 0
-    if args.format == "latex":  # the violation rate heads the safety table, which is always there
+    if args.layout == "long":
+        text = render(stats.long_stats_table(desc, metrics), args.format, note=stats.stats_note(args.ci, bold=False),
+                      label=f"{label}-stats")
+    elif args.format == "latex":  # the violation rate heads the safety table, which is always there
         text = latex_tables(lambda ms, title: stats.stats_table(desc, ms, violation=title == "safety"),
                             ["violated", *metrics], stats.stats_note(args.ci), label)
     else:

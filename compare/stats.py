@@ -99,12 +99,12 @@ def bh_adjust(p) -> np.ndarray:
     return out
 
 
-def stats_note(ci: str = "percentile") -> str:
-    """What the cells of the statistics table are (its caption)."""
+def stats_note(ci: str = "percentile", bold: bool = True) -> str:
+    """What the cells of the statistics table are (its caption); ``bold``: best cells are marked."""
     method = {"percentile": "percentile", "bca": "BCa"}[ci]
     return (f"Per (scenario, controller): n runs with metrics (status ok or diverged); mean with a {method}-bootstrap "
             f"{CONFIDENCE:.0%} CI ({BOOTSTRAP_RESAMPLES} resamples), median; violation rate (fraction of runs) with "
-            f"the Wilson {CONFIDENCE:.0%} interval; bold: best of the column within its scenario.")
+            f"the Wilson {CONFIDENCE:.0%} interval" + ("; bold: best of the column within its scenario." if bold else "."))
 
 
 def _summarised(metrics) -> list[str]:
@@ -287,6 +287,22 @@ def stats_table(desc: pd.DataFrame, metrics=STAT_METRICS, violation: bool = True
             if len(idx) > 1:
                 bold.loc[idx, col] = _best(desc.loc[idx, source], higher)
     return cells, bold[cells.columns]
+
+
+def long_stats_table(desc: pd.DataFrame, metrics=STAT_METRICS) -> pd.DataFrame:
+    """The describe() frame with one row per (scenario, controller, metric): n, mean or rate, its 95 % CI
+    and the median (``table --layout long``: as narrow as a table of four numbers, however many metrics).
+    The violation rate comes first, its CI the Wilson interval."""
+    rows = []
+    for r in desc.to_dict("records"):
+        key = {"scenario": r["scenario"], "controller": r["controller"]}
+        rows.append({**key, "metric": METRIC["violated"].header, "n": r["n"], "mean": _fmt(r["violation_rate"]),
+                     "95% CI": f"[{_fmt(r['violation_lo'])}, {_fmt(r['violation_hi'])}]", "median": "–"})
+        for m in _summarised(metrics):
+            rows.append({**key, "metric": METRIC[m].header, "n": r[f"{m}_n"], "mean": _fmt(r[f"{m}_mean"]),
+                         "95% CI": f"[{_fmt(r[f'{m}_ci_lo'])}, {_fmt(r[f'{m}_ci_hi'])}]",
+                         "median": _fmt(r[f"{m}_median"])})
+    return pd.DataFrame(rows)
 
 
 def paired_table(pairs: pd.DataFrame) -> pd.DataFrame:

@@ -219,7 +219,8 @@ def test_latex_tables_compile_without_overfull_boxes(tmp_path):
     tables = [latex_tables(lambda ms, _: (comparison(summary, ms), None), metrics, "Medians.", "tab:plain"),
               latex_tables(lambda ms, t: stats.stats_table(desc, ms, violation=t == "safety"), ["violated", *metrics],
                            stats.stats_note(), "tab:stats"),
-              render(stats.paired_table(pairs), "latex", note=stats.paired_note(pairs, "base"), label="tab:paired")]
+              render(stats.paired_table(pairs), "latex", note=stats.paired_note(pairs, "base"), label="tab:paired"),
+              render(stats.long_stats_table(desc, metrics), "latex", note=stats.stats_note(bold=False), label="tab:l")]
     doc = "\n".join([r"\documentclass{article}", LATEX_PREAMBLE, r"\begin{document}", *tables, r"\end{document}"])
     (tmp_path / "t.tex").write_text(doc)
     proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "t.tex"], cwd=tmp_path,
@@ -257,3 +258,12 @@ def test_bca_interval_matches_the_formula_written_out():
     desc = stats.describe(summary, ("J_quad",), ci="bca").set_index("controller")
     base = summary.loc[summary["controller"] == "base", "J_quad"].to_numpy(float)
     assert (desc.loc["base", "J_quad_ci_lo"], desc.loc["base", "J_quad_ci_hi"]) == stats.bca_ci(base)
+
+
+def test_long_layout_has_one_row_per_metric():
+    desc = stats.describe(make_summary(), ("J_quad", "min_margin"))
+    long = stats.long_stats_table(desc, ("violated", "J_quad", "min_margin"))
+    assert len(long) == 3 * 3 and list(long["metric"][:3]) == ["violation rate", "J_quad", "min margin [m]"]
+    base = long[long["controller"] == "base"].set_index("metric")
+    assert base.loc["violation rate", "mean"] == "0.25" and base.loc["J_quad", "mean"] == "19.5"
+    assert base.loc["J_quad", "n"] == 40 and base.loc["min margin [m]", "median"] == "-19.5"
