@@ -8,14 +8,18 @@ the next one is due (``due``). ``t`` is time [s], ``x`` the measured state, and
 
 from __future__ import annotations
 
+import inspect
 import math
 
-from lanebench.plants.errors import ConfigError, UnknownNameError, check_number
+from lanebench.plants.errors import ConfigError, UnknownNameError, check_keys, check_number
 from lanebench.plants.frames import wrap
 
 
 class Trigger:
     kind = ""
+
+    def check(self, problem) -> None:
+        """Raise ConfigError if this trigger cannot work on ``problem`` (checked at suite load and reset)."""
 
     def reset(self, problem) -> None:
         """Start of a run on ``problem`` (a controllers.Problem)."""
@@ -46,6 +50,12 @@ class Periodic(Trigger):
 
     def __init__(self, rate_hz: float):
         self.rate_hz = check_number("trigger.rate_hz", rate_hz, "positive", "Hz")
+
+    def check(self, problem):
+        """A rate above 1/dt cannot be met (the loop samples once per step): refused, never run every step."""
+        if self.rate_hz * problem.dt > 1.0 + 1e-9:
+            raise ConfigError("trigger.rate_hz", self.rate_hz, f"is above 1/dt = {1.0 / problem.dt:g} Hz "
+                              f"(dt = {problem.dt} s); use trigger = {{ kind = \"every_step\" }} to update every step")
 
     def reset(self, problem):
         self._every = max(1, round(1.0 / (self.rate_hz * problem.dt)))
@@ -147,8 +157,12 @@ def make_trigger(spec) -> Trigger:
     params = dict(spec)
     kind = params.pop("kind")
     if kind not in TRIGGERS:
-        raise UnknownNameError("trigger kind", kind, list(TRIGGERS))
-    try:
-        return TRIGGERS[kind](**params)
-    except TypeError as exc:
-        raise ConfigError("trigger", spec, f"bad parameters for {kind}: {exc}") from None
+        raise UnknownNameError("trigger kind", str(kind), list(TRIGGERS))
+    cls = TRIGGERS[kind]
+    accepted = [name for name in inspect.signature(cls).parameters]
+    check_keys(params, accepted, "trigger.", kind)
+    missing = [name for name, p in inspect.signature(cls).parameters.items()
+               if p.default is inspect.Parameter.empty and name not in params]
+    if missing:
+        raise ConfigError(f"trigger.{missing[0]}", None, f"is required by a {kind} trigger")
+    return cls(**params)

@@ -34,6 +34,10 @@ def _disturbance(value) -> tuple:
     return _finite_vector("disturbance", value, 2)
 
 
+MAX_POSITION = 1e6  # [m] bound of |x0[0]|, |x0[1]|
+MAX_HEADING = 1e3  # [rad] bound of |x0[2]|; beyond it a float heading loses the digits wrap() needs
+
+
 def _latency(value):
     """``"none"``, ``"measured"`` or ``{"fixed_ms": x}`` with x >= 0 finite [ms] (0 ms is ``"none"``)."""
     if value in ("none", "measured"):
@@ -86,6 +90,9 @@ class Scenario:
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         set_("x0", _finite_vector("x0", self.x0, 3))
+        if max(abs(self.x0[0]), abs(self.x0[1])) > MAX_POSITION or abs(self.x0[2]) > MAX_HEADING:
+            raise ConfigError("x0", list(self.x0), f"is not physical: |x|, |y| must be at most {MAX_POSITION:g} m "
+                              f"and |theta| at most {MAX_HEADING:g} rad")
         set_("noise_std", _finite_vector("noise_std", self.noise_std, 3))
         set_("disturbance", _disturbance(self.disturbance))
         set_("actuator_gain", _finite_vector("actuator_gain", self.actuator_gain, 2))
@@ -156,9 +163,8 @@ class Scenario:
         for key in ("v_max", "w_max"):
             if key not in lim:
                 raise ConfigError(f"limits.{key}", None, "is required")
-        neg = lambda v: -v if isinstance(v, (int, float)) and not isinstance(v, bool) else v  # noqa: E731
-        limits = Limits(lim.get("v_min", neg(lim["v_max"])), lim["v_max"], lim.get("w_min", neg(lim["w_max"])),
-                        lim["w_max"])
+            check_number(f"limits.{key}", lim[key])  # before -v_max becomes v_min's default
+        limits = Limits(lim.get("v_min", -lim["v_max"]), lim["v_max"], lim.get("w_min", -lim["w_max"]), lim["w_max"])
         return cls(reference=make_reference(ref.pop("kind"), **ref), limits=limits, **spec)
 
     def to_spec(self) -> dict:

@@ -192,6 +192,7 @@ def test_latex_escapes_every_special_and_is_a_complete_float():
     plain = tex.replace(r"\{", "").replace(r"\}", "")
     assert plain.count("{") == plain.count("}")
     assert latex_cell("–") == "--" and latex_cell("lqr-cbf") == "lqr-cbf"
+    assert latex_cell("-1 [-2, 0] †") == r"$-$1 [$-$2, 0]~\dag"
 
 
 def test_latex_tables_split_by_metric_group():
@@ -213,6 +214,7 @@ def test_latex_tables_compile_without_overfull_boxes(tmp_path):
     reports no overfull box."""
     from lanebench.compare.tables import LATEX_PREAMBLE, comparison, latex_tables
     summary = make_summary()
+    summary.loc[summary.index[:2], "status"] = "diverged"  # cells marked with a dagger
     metrics = ["J_quad", "min_margin", "updates"]
     desc = stats.describe(summary, metrics)
     pairs = stats.paired(summary, "base", metrics)
@@ -267,3 +269,21 @@ def test_long_layout_has_one_row_per_metric():
     base = long[long["controller"] == "base"].set_index("metric")
     assert base.loc["violation rate", "mean"] == "0.25" and base.loc["J_quad", "mean"] == "19.5"
     assert base.loc["J_quad", "n"] == 40 and base.loc["min margin [m]", "median"] == "-19.5"
+
+
+def test_a_diverged_or_errored_row_is_marked_counted_and_never_bold():
+    summary = make_summary()
+    better = summary.index[summary["controller"] == "better"]
+    summary.loc[better[:1], "status"] = "diverged"  # "better" has the lowest J_quad (by 0.5 on every seed)
+    summary.loc[summary.index[summary["controller"] == "same"][:2], "status"] = "error"
+    desc = stats.describe(summary, ("J_quad",))
+    cells, bold = stats.stats_table(desc, ("J_quad",))
+    row = {c: i for i, c in enumerate(cells["controller"])}
+    assert (cells.loc[row["better"], "diverged"], cells.loc[row["better"], "errored"]) == (1, 0)
+    assert (cells.loc[row["same"], "diverged"], cells.loc[row["same"], "errored"]) == (0, 2)
+    assert (cells.loc[row["base"], "diverged"], cells.loc[row["base"], "errored"]) == (0, 0)
+    for col in ("J_quad mean [95% CI]", "J_quad median", "violation rate [95% CI]"):
+        assert not bold.loc[row["better"], col] and not bold.loc[row["same"], col]
+        assert cells.loc[row["better"], col].endswith(stats.TAINTED) and cells.loc[row["same"], col].endswith(" †")
+        assert not cells.loc[row["base"], col].endswith(stats.TAINTED)
+    assert bold.loc[row["base"], "J_quad mean [95% CI]"]  # the only clean row is the best of what is left
