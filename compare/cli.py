@@ -305,7 +305,9 @@ def cmd_plot(args) -> int:
     if args.overlay:
         paths = plots.plot_overlay(args.dir, load_summary(args.dir), args.overlay, args.dest, tuple(args.format), look)
     elif args.run:
-        run_id = resolve_run(load_summary(args.dir), args.run)
+        from lanebench.compare.store import run_path, summary_path
+        direct = run_path(args.dir, args.run).is_file() or not summary_path(args.dir).is_file()
+        run_id = args.run if direct else resolve_run(load_summary(args.dir), args.run)  # a selector needs the summary
         paths = plots.plot_run(args.dir, run_id, args.dest, tuple(args.format), look)
         if args.animate:
             paths.append(plots.animate_run(args.dir, run_id, args.dest, look=look))
