@@ -53,7 +53,14 @@ def _parser() -> argparse.ArgumentParser:
     table.add_argument("--format", choices=("md", "csv", "latex"), default="md")
     table.add_argument("--metrics", nargs="+", metavar="NAME", help="columns (default: the main ones)")
     table.add_argument("--stats", action="store_true", help="mean [bootstrap 95%% CI], median and violation rate "
-                       "[Wilson 95%%] per (scenario, controller), best per column in bold")
+                       "[Wilson 95%%] per (scenario, controller), best per column in bold; with --format csv "
+                       "numbers (<metric>_mean, _ci_lo, _ci_hi, _median, _n)")
+    table.add_argument("--ci", choices=("percentile", "bca"), default="percentile", help="with --stats: the "
+                       "bootstrap CI of the mean, percentile (default) or bias-corrected and accelerated (scipy)")
+    table.add_argument("--layout", choices=("wide", "long"), default="wide", help="with --stats: wide (a row per "
+                       "scenario and controller, in LaTeX one table per metric group) or long (a row per metric)")
+    table.add_argument("--ids", action="store_true", help="one row per run: scenario, controller, seed, status, "
+                       "run id (for plot --run)")
     table.add_argument("--baseline", metavar="ID", help="with --stats: also the paired comparison (Wilcoxon "
                        "signed-rank, rank-biserial r) of every controller against this one")
 
@@ -79,12 +86,20 @@ def _parser() -> argparse.ArgumentParser:
     fal.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
                      help="import MODULE first, as for run; repeatable")
     fal.add_argument("--allow-large", action="store_true", help=LARGE_HELP)
-    plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4, or the suite's "
+    plot = sub.add_parser("plot", help="figures of a results folder: one run's Figs. 2-4 and inputs, or the suite's "
                           "margin and Pareto plots (PNG and PDF)")
     plot.add_argument("dir", type=Path)
-    plot.add_argument("--run", metavar="ID", help="one run id: its trajectory, states and events figures")
+    plot.add_argument("--run", metavar="RUN", help="one run: its id or CONTROLLER[/SCENARIO][@SEED] matching one "
+                      "run; its trajectory, states and events figures")
+    plot.add_argument("--overlay", metavar="SCENARIO[@SEED]", help="every controller's path for one scenario and "
+                      "seed (default: its first seed) in one lane -> overlay_<scenario>_seed<seed>")
+    plot.add_argument("--animate", action="store_true", help="with --run: also trajectory.gif, the robot moving "
+                      "along its path (100 frames, Pillow)")
     plot.add_argument("--dest", type=Path, help="output folder (default: DIR/figures[/ID])")
     plot.add_argument("--format", nargs="+", choices=("png", "pdf"), default=["png", "pdf"])
+    plot.add_argument("--style", default="default", help="default, or paper: 8 pt text, single column "
+                      "wide (3.5 in; double, 7.16 in, for panels side by side), no titles")
+    plot.add_argument("--width", metavar="IN", help="figure width: single (3.5 in), double (7.16 in) or inches")
     return p
 
 
@@ -170,9 +185,9 @@ def cmd_run(args) -> int:
         return 130
     import pandas as pd
 
-    from lanebench.compare.tables import comparison, render
+    from lanebench.compare.tables import COMPARISON_NOTE, comparison, render
     summary = pd.DataFrame([summary_row(r) for r in records])
-    print(render(comparison(summary)), end="")
+    print(render(comparison(summary), note=COMPARISON_NOTE), end="")
     failed = [r for r in records if r["status"] != "ok"]
     for r in failed:
         last = r["message"].strip().splitlines()[-1] if r["message"].strip() else ""
@@ -229,20 +244,47 @@ def cmd_list(args) -> int:
 
 
 def cmd_table(args) -> int:
-    from lanebench.compare.tables import DEFAULT_METRICS, comparison, load_summary, render
+    from lanebench.compare.tables import (COMPARISON_NOTE, DEFAULT_METRICS, comparison, latex_tables, load_summary,
+                                          render, run_table)
+    if args.layout != "wide" and not args.stats:
+        raise LanebenchError("--layout: needs --stats")
+    if args.ids and (args.stats or args.metrics):
+        raise LanebenchError("--ids: lists the runs; not with --stats or --metrics")
     if args.baseline and not args.stats:
         raise LanebenchError("--baseline: needs --stats")
     summary = load_summary(args.dir)
+    if args.ids:
+        print(render(run_table(summary), args.format, note="" if args.format == "md" else "Runs.",
+                     label="tab:runs"), end="")
+        return 0
+    label = f"tab:{summary['suite'].iloc[0]}" if len(summary) else "tab:lanebench"
     if not args.stats:
-        print(render(comparison(summary, args.metrics or DEFAULT_METRICS), args.format), end="")
+        metrics = args.metrics or DEFAULT_METRICS
+        if args.format == "latex":  # one table per metric group: each fits \linewidth
+            text = latex_tables(lambda ms, _: (comparison(summary, ms), None), metrics, COMPARISON_NOTE, label)
+        else:
+            text = render(comparison(summary, metrics), args.format, note=COMPARISON_NOTE)
+        print(text, end="")
         return 0
     from lanebench.compare import stats
     metrics = args.metrics or stats.STAT_METRICS
     pairs = stats.paired(summary, args.baseline, metrics) if args.baseline else None  # fails before printing
-    cells, bold = stats.stats_table(stats.describe(summary, metrics), metrics)
-    text = render(cells, args.format, bold)
+    desc = stats.describe(summary, metrics, ci=args.ci)
+    if args.format == "csv":  # numbers, one table: the statistics, or with --baseline the paired comparison
+        print((desc if pairs is None else pairs).to_csv(index=False), end="")
+        return 0
+    if args.layout == "long":
+        text = render(stats.long_stats_table(desc, metrics), args.format, note=stats.stats_note(args.ci, bold=False),
+                      label=f"{label}-stats")
+    elif args.format == "latex":  # the violation rate heads the safety table, which is always there
+        text = latex_tables(lambda ms, title: stats.stats_table(desc, ms, violation=title == "safety"),
+                            ["violated", *metrics], stats.stats_note(args.ci), label)
+    else:
+        cells, bold = stats.stats_table(desc, metrics)
+        text = render(cells, args.format, bold)
     if pairs is not None:
-        text += "\n" + render(stats.paired_table(pairs), args.format)
+        text += "\n" + render(stats.paired_table(pairs), args.format, note=stats.paired_note(pairs, args.baseline),
+                              label=f"{label}-paired")
     print(text, end="")
     return 0
 
@@ -255,11 +297,23 @@ def cmd_report(args) -> int:
 
 def cmd_plot(args) -> int:
     from lanebench.compare import plots
-    from lanebench.compare.tables import load_summary
-    if args.run:
-        paths = plots.plot_run(args.dir, args.run, args.dest, tuple(args.format))
+    from lanebench.compare.tables import load_summary, resolve_run
+    look = plots.Look(args.style, plots.width_arg(args.width) if args.width else None)
+    if args.run and args.overlay:
+        raise LanebenchError("--overlay: not with --run")
+    if args.animate and not args.run:
+        raise LanebenchError("--animate: needs --run")
+    if args.overlay:
+        paths = plots.plot_overlay(args.dir, load_summary(args.dir), args.overlay, args.dest, tuple(args.format), look)
+    elif args.run:
+        from lanebench.compare.store import run_path, summary_path
+        direct = run_path(args.dir, args.run).is_file() or not summary_path(args.dir).is_file()
+        run_id = args.run if direct else resolve_run(load_summary(args.dir), args.run)  # a selector needs the summary
+        paths = plots.plot_run(args.dir, run_id, args.dest, tuple(args.format), look)
+        if args.animate:
+            paths.append(plots.animate_run(args.dir, run_id, args.dest, look=look))
     else:
-        paths = plots.plot_suite(args.dir, load_summary(args.dir), args.dest, tuple(args.format))
+        paths = plots.plot_suite(args.dir, load_summary(args.dir), args.dest, tuple(args.format), look)
     for path in paths:
         print(path)
     return 0

@@ -52,6 +52,8 @@ TABLE_COLUMNS = ("scenario", "controller", "method", "evaluations", "best_margin
                  "evals_to_violation", "errors", "worst_run")
 TABLE_LABELS = {"best_margin": "best margin [m]", "violated": "violation", "evals_to_violation": "evals to violation",
                 "worst_run": "worst run"}
+TABLE_NOTE = ("Worst case per (scenario, controller) over the sweep box (lowest min_margin; negative: the lane "
+              "was left); evals to violation: runs up to the first violation.")
 
 
 @dataclass(frozen=True)
@@ -421,7 +423,8 @@ def summary_table(searches: list[Search]):
 
 def render_table(table, fmt: str = "md") -> str:
     shown = table.assign(violated=table["violated"].map({True: "yes", False: "no"})) if fmt != "csv" else table
-    return render(shown.rename(columns=TABLE_LABELS) if fmt != "csv" else shown, fmt)
+    return render(shown.rename(columns=TABLE_LABELS) if fmt != "csv" else shown, fmt, note=TABLE_NOTE,
+                  label="tab:falsify")
 
 
 def write_outputs(suite: Suite, searches: list[Search], out: Path, command: str) -> list[Path]:
@@ -435,7 +438,8 @@ def write_outputs(suite: Suite, searches: list[Search], out: Path, command: str)
         rerun = load_suite(str(path), imports=suite.imports).runs()[0].run_id
         if rerun != search.run_ids[search.best]:
             raise LanebenchError(f"{path}: reruns as run {rerun}, not the worst run {search.run_ids[search.best]}")
-        figures = plots.save(convergence_figure(search), out / "figures" / f"falsify_{_stem(search)}")
+        with plots.Look().context():
+            figures = plots.save(convergence_figure(search), out / "figures" / f"falsify_{_stem(search)}")
         written += [path, *figures]
         entries.append({"scenario": search.scenario_id, "controller": search.controller_id, "method": search.method,
                         "seed": search.seed, "budget": search.budget, "evaluations": search.evaluations,

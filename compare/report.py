@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from lanebench import __version__
 from lanebench.compare import falsify, plots, stats
 from lanebench.compare.metrics import METRIC
 from lanebench.compare.store import atomic_write, invocations, read_runs
@@ -47,6 +48,29 @@ def reproduce_commands(out: Path, suite_name: str) -> list[str]:
         if line not in commands:
             commands.append(line)
     return commands
+
+
+FIGURE_CAPTIONS = {
+    "margin": "Lateral margin r_hw - |d| on the geometric lane over time per controller: median and "
+              f"{plots.BAND[0]}-{plots.BAND[1]} % band over the runs, one panel per scenario; below 0 the robot "
+              "is outside the lane.",
+    "pareto": "Median control updates against median J_quad per controller, one panel per scenario; "
+              "colour: violation rate (fraction of runs).",
+}
+
+
+def _citation(out: Path) -> list[str]:
+    """How to cite these results: lanebench version and source hash, the suite file and its SHA-256."""
+    runs = read_runs(out)
+    sources = Counter((r.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")
+                      for r in runs)
+    line = (f"Results of lanebench {__version__} (sources SHA-256 `{sources.most_common(1)[0][0]}`)"
+            if sources else f"Results of lanebench {__version__}")
+    found = invocations(out)
+    if found:
+        suites = dict.fromkeys(f"`{Path(i['suite']).name}` (file SHA-256 `{i['suite_sha256']}`)" for i in found)
+        line += f" on the suite{'s' * (len(suites) > 1)} " + ", ".join(suites)
+    return [line + "; package versions and platform under Provenance, the command under Reproduce."]
 
 
 def _provenance(out: Path) -> list[str]:
@@ -101,7 +125,7 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
     others = [m for m in metrics if METRIC[m].group != "safety"]
     higher = [m for m in metrics if METRIC[m].higher_is_better]
     pairs = stats.paired(summary, baseline, metrics) if len(controllers) > 1 else pd.DataFrame()
-    figures = plots.plot_suite(out, summary, out / "figures")
+    figures = plots.plot_suite(out, summary, out / "figures", look=plots.Look("paper"))
     rel = lambda p: Path(os.path.relpath(Path(p).resolve(), dest.parent.resolve())).as_posix()  # noqa: E731
     lines = [f"# lanebench report: {out.name}", "",
              "Per (scenario, controller): `n` runs with metrics (status ok or diverged; errored runs have none) "
@@ -114,18 +138,18 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
              "## Safety", "", table(safety), "## Tracking, cost and resources", "", table(others, violation=False)]
     if len(pairs):
         lines += [f"## Paired comparison against `{baseline}`", "",
-                  "Pairs matched by scenario and seed (the same initial condition, noise and disturbance); "
-                  "median difference = controller - baseline; Wilcoxon signed-rank test (scipy, two-sided); "
-                  "effect r = matched-pairs rank-biserial correlation (> 0: the controller's values are larger).",
+                  "Pairs share the initial condition, noise and disturbance. " + stats.paired_note(pairs, baseline),
                   "", render(stats.paired_table(pairs), "md")]
     lines += ["## Figures", ""]
     for path in figures:
         if path.suffix == ".png":
-            lines += [f"![{path.stem}]({rel(path)})", f"({path.stem}: [PDF]({rel(path.with_suffix('.pdf'))}))", ""]
+            caption = FIGURE_CAPTIONS[path.stem]
+            lines += [f"![{caption}]({rel(path)})", f"*{caption}* ([PDF]({rel(path.with_suffix('.pdf'))}))", ""]
     for folder in (out, out / "falsify"):  # `lanebench falsify` writes into DIR/falsify by default
         lines += falsify.report_lines(folder, dest.parent)
-    lines += ["## Provenance", "", *_provenance(out), "", "## Reproduce", "", "```sh",
-              *reproduce_commands(out, str(summary["suite"].iloc[0])), f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
+    lines += ["## How to cite", "", *_citation(out), "", "## Provenance", "", *_provenance(out), "", "## Reproduce",
+              "", "```sh", *reproduce_commands(out, str(summary["suite"].iloc[0])),
+              f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
               "```", "",
               "Run results depend only on the suite (its runs' seeds derive from the suite seed and each run's "
               "index), not on `--jobs` or `--dask`; timing metrics are the exception.", ""]

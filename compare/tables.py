@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,9 @@ from lanebench.plants.errors import LanebenchError, UnknownNameError
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
                    "updates", "reduction_pct", "compute_p50_ms", "compute_total_s")
 FORMATS = ("md", "csv", "latex")
+COMPARISON_NOTE = ("Cells: medians over the seeds (runs with status ok or diverged) of each (scenario, controller); "
+                   "violation rate: the fraction of those runs that left the lane; runs: all runs; failed: runs "
+                   "whose status is not ok.")
 
 
 def load_summary(out: Path) -> pd.DataFrame:
@@ -54,6 +58,61 @@ def numeric(col: pd.Series) -> np.ndarray:
     """A summary column as floats (True/False -> 1/0, "inf" -> inf, blanks -> NaN)."""
     return pd.to_numeric(col.replace({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0}),
                          errors="coerce").to_numpy(dtype=float)
+
+
+GROUPS = (("safety", ("safety",)), ("tracking and cost", ("tracking", "cost")),
+          ("resources", ("resources", "actuators", "run")))  # the LaTeX tables a wide table is split into
+
+
+def metric_groups(metrics) -> list[tuple[str, list[str]]]:
+    """``metrics`` split by METRICS' group into the non-empty (title, metrics) of GROUPS, in order."""
+    return [(title, ms) for title, groups in GROUPS
+            if (ms := [m for m in metrics if METRIC[m].group in groups])]
+
+
+def latex_tables(make, metrics, caption: str, label: str) -> str:
+    """A wide table as one LaTeX table per metric group (``metric_groups``), so each fits the text width:
+    ``make(group_metrics, title) -> (cells, bold or None)``; captions "<Title>. <caption>", labels
+    ``<label>-<title>``."""
+    parts = []
+    for title, ms in metric_groups(metrics):
+        cells, bold = make(ms, title)
+        parts.append(render(cells, "latex", bold, note=f"{title.capitalize()}. {caption}", label=f"{label}-{title}"))
+    return "\n".join(parts)
+
+
+ID_TABLE_COLUMNS = ("scenario", "controller", "seed", "status", "run_id")
+
+
+def run_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """One row per run: scenario, controller, seed, status and run id (``table --ids``)."""
+    return summary.loc[:, list(ID_TABLE_COLUMNS)].reset_index(drop=True)
+
+
+def resolve_run(summary: pd.DataFrame, selector: str) -> str:
+    """The run id a ``--run`` selector names: a run id, or ``CONTROLLER[/SCENARIO][@SEED]`` matching
+    exactly one run of the summary. LanebenchError when it matches none or several (listing them)."""
+    if selector in set(summary["run_id"]):
+        return selector
+    rest, _, seed = selector.partition("@")
+    controller, _, scenario = rest.partition("/")
+    rows = summary[summary["controller"] == controller]
+    if scenario:
+        rows = rows[rows["scenario"] == scenario]
+    if seed:
+        try:
+            rows = rows[rows["seed"] == int(seed)]
+        except ValueError:
+            raise LanebenchError(f"--run: seed {seed!r} in {selector!r} is not an integer") from None
+    if len(rows) == 1:
+        return str(rows["run_id"].iloc[0])
+    if rows.empty:
+        raise LanebenchError(f"--run: no run matches {selector!r} (a run id or CONTROLLER[/SCENARIO][@SEED]; "
+                             f"controllers: {', '.join(dict.fromkeys(summary['controller']))}; "
+                             "`lanebench table DIR --ids` lists the runs)")
+    shown = ", ".join(f"{r.controller}/{r.scenario}@{r.seed} {r.run_id}" for r in rows.head(6).itertuples())
+    raise LanebenchError(f"--run: {selector!r} matches {len(rows)} runs ({shown}{' ...' if len(rows) > 6 else ''}); "
+                         "add /SCENARIO and @SEED, or give the run id")
 
 
 def check_metrics(summary: pd.DataFrame, metrics) -> None:
@@ -95,9 +154,43 @@ def format_cell(value) -> str:
     return f"{value:.4g}"
 
 
-def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = None) -> str:
-    """The table as Markdown, CSV or LaTeX (booktabs) text; ``bold`` (same shape, bool) marks cells
-    in bold (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV)."""
+LATEX_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+LATEX_PREAMBLE = r"\usepackage{booktabs,graphicx}"  # what the LaTeX tables need
+_NUMBERS = re.compile(r"[-+0-9.eE\[\], inf–]+")  # a cell of numbers: a value, or a value [lo, hi]
+
+
+def latex_escape(text: str) -> str:
+    """``text`` with every LaTeX special (``\\ & % $ # _ { } ~ ^``) escaped, in one pass."""
+    return re.sub(r"[\\&%$#_{}~^]", lambda m: LATEX_SPECIALS[m.group()], text)
+
+
+def latex_cell(text: str) -> str:
+    """A cell in LaTeX: escaped; in a cell of numbers a minus sign as $-$ (not a hyphen), inf as $\\infty$,
+    no value (–) as -- and a trailing dagger as \\dag."""
+    if text.endswith(" †"):  # stats.TAINTED: the row holds errored or diverged runs
+        return latex_cell(text[:-2]) + r"~\dag"
+    if not _NUMBERS.fullmatch(text):
+        return latex_escape(text)
+    text = re.sub(r"(?<![\w.])(-?)inf\b", lambda m: f"${m.group(1)}\\infty$", text)
+    text = re.sub(r"(?<![\w.$])-(?=[\d.])", "$-$", text)  # not the exponent's minus in 1e-05
+    return text.replace("–", "--")
+
+
+def latex_label(text: str) -> str:
+    """A \\label key: letters, digits, ``:`` and ``-`` only."""
+    return re.sub(r"[^A-Za-z0-9:-]+", "-", text).strip("-")
+
+
+def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = None, note: str = "",
+           label: str = "tab:lanebench") -> str:
+    """The table as Markdown, CSV or LaTeX text; ``bold`` (same shape, bool) marks cells in bold
+    (Markdown ``**x**``, LaTeX ``\\textbf{x}``; ignored for CSV); ``note`` (what the cells are) a line under
+    the Markdown table and the LaTeX caption (CSV stays one table of values).
+
+    LaTeX: a complete ``table`` float (``\\caption``, ``\\label{label}``) holding a booktabs tabular in a
+    ``\\resizebox`` that scales it down only when it is wider than ``\\linewidth`` (never up); needs
+    ``LATEX_PREAMBLE``. Split wide tables first (``latex_tables``)."""
     if fmt == "csv":
         return table.to_csv(index=False)
     header = [METRIC[c].header if c in METRIC else c for c in table.columns]
@@ -108,15 +201,18 @@ def render(table: pd.DataFrame, fmt: str = "md", bold: pd.DataFrame | None = Non
             body = [[f"**{c}**" if marks[i, j] else c for j, c in enumerate(r)] for i, r in enumerate(body)]
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
         lines += ["| " + " | ".join(r) + " |" for r in body]
+        lines += ["", note] if note else []
         return "\n".join(lines) + "\n"
     if fmt == "latex":
-        esc = lambda s: s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
-        body = [[esc(c) for c in r] for r in body]
+        body = [[latex_cell(c) for c in r] for r in body]
         if marks is not None:
             body = [[rf"\textbf{{{c}}}" if marks[i, j] else c for j, c in enumerate(r)] for i, r in enumerate(body)]
-        lines = [r"\begin{tabular}{ll" + "r" * (len(header) - 2) + "}", r"\toprule",
-                 " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
+        lines = [f"% needs {LATEX_PREAMBLE}", r"\begin{table}[tbp]", r"\centering",
+                 rf"\caption{{{latex_escape(note)}}}", rf"\label{{{latex_label(label)}}}",
+                 r"\resizebox{\ifdim\width>\linewidth\linewidth\else\width\fi}{!}{%",
+                 r"\begin{tabular}{ll" + "r" * (len(header) - 2) + "}", r"\toprule",
+                 " & ".join(latex_escape(h) for h in header) + r" \\", r"\midrule"]
         lines += [" & ".join(r) + r" \\" for r in body]
-        lines += [r"\bottomrule", r"\end{tabular}"]
+        lines += [r"\bottomrule", r"\end{tabular}}", r"\end{table}"]
         return "\n".join(lines) + "\n"
     raise LanebenchError(f"unknown table format {fmt!r}; known: {', '.join(FORMATS)}")
