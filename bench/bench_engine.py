@@ -69,7 +69,13 @@ def main() -> None:
     hand = best_of(lambda: hand_rk4(1.1, 0.2, 0.0, 1.0, 0.8))
     engine_every = best_of(lambda: simulate(Constant(), scenario))
     engine_once = best_of(lambda: simulate(Constant(trigger={"kind": "periodic", "rate_hz": 1e-3}), scenario))
-    lqr = best_of(lambda: simulate(controllers.make("lqr"), scenario), repeats=5)
+    from lanebench.controllers.lqr import _riccati_schedule
+
+    def lqr_cold():  # the gain schedule solved in the run, as the first run of a process does
+        _riccati_schedule.cache_clear()
+        simulate(controllers.make("lqr"), scenario)
+    lqr_first = best_of(lqr_cold, repeats=5)
+    lqr = best_of(lambda: simulate(controllers.make("lqr"), scenario), repeats=5)  # the schedule cached
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "lanebench", "run", "paper", "--out", tmp], check=True,
@@ -80,7 +86,9 @@ def main() -> None:
     print(f"| hand-written scalar RK4 loop | {hand * 1e3:.1f} | 1.00 |")
     print(f"| simulate, constant controller, one update | {engine_once * 1e3:.1f} | {engine_once / hand:.2f} |")
     print(f"| simulate, constant controller, update every step | {engine_every * 1e3:.1f} | {engine_every / hand:.2f} |")
-    print(f"| simulate, lqr at 1 kHz (incl. gain schedule) | {lqr * 1e3:.1f} | {lqr / hand:.2f} |")
+    print(f"| simulate, lqr at 1 kHz, gain schedule solved (a process's first run) | {lqr_first * 1e3:.1f} | "
+          f"{lqr_first / hand:.2f} |")
+    print(f"| simulate, lqr at 1 kHz, gain schedule cached (later runs) | {lqr * 1e3:.1f} | {lqr / hand:.2f} |")
     print(f"| `lanebench run paper` (CLI, fresh folder) | {suite * 1e3:.0f} | |")
 
 

@@ -10,6 +10,7 @@ at the period's mean (v_d, w_d) ("frozen"): never a Riccati solve in the loop.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -79,11 +80,20 @@ class PhaseSchedule:
 def riccati_schedule(reference, Q: np.ndarray, R: np.ndarray, knots: int,
                      frozen: bool = False) -> tuple[PhaseSchedule, PhaseSchedule]:
     """K (2x3) and P (3x3), flattened row-major, at ``knots`` + 1 points of one reference period, or
-    everywhere at the period's mean (v_d, w_d) when ``frozen``: never a Riccati solve in the loop."""
+    everywhere at the period's mean (v_d, w_d) when ``frozen``: never a Riccati solve in the loop.
+
+    Cached per process on everything that defines it (the frozen reference, Q, R, knots, frozen), so a
+    sweep solves each schedule once per worker, not once per run (129 CARE solves, about 0.1 s)."""
+    as_key = lambda M: tuple(tuple(float(v) for v in row) for row in np.asarray(M, dtype=float))  # noqa: E731
+    return _riccati_schedule(reference, as_key(Q), as_key(R), int(knots), bool(frozen))
+
+
+@functools.lru_cache(maxsize=32)  # bounded: a falsifier varying the reference makes new keys without end
+def _riccati_schedule(reference, Q: tuple, R: tuple, knots: int, frozen: bool) -> tuple[PhaseSchedule, PhaseSchedule]:
     uss = reference.feedforwards(np.linspace(0.0, reference.period, knots + 1))
     if frozen:
         uss[:] = uss[:-1].mean(axis=0)
-    solutions = [riccati(v_d, w_d, Q, R) for v_d, w_d in uss]
+    solutions = [riccati(v_d, w_d, np.array(Q), np.array(R)) for v_d, w_d in uss]
     return (PhaseSchedule(reference.period, [K.ravel() for K, _ in solutions]),
             PhaseSchedule(reference.period, [P.ravel() for _, P in solutions]))
 

@@ -63,3 +63,16 @@ def test_scheduled_gain_interpolates_between_knots_and_frozen_is_constant():
     frozen = controllers.make("lqr", schedule="frozen")
     frozen.reset(problem, seed=0)
     assert frozen.gain(0.1) == pytest.approx(frozen.gain(3.7))
+
+
+def test_gain_schedules_are_cached_on_everything_that_defines_them():
+    from lanebench.controllers.lqr import riccati_schedule
+    from lanebench.plants import Ellipse
+    I3, I2 = np.eye(3), np.eye(2)
+    a = riccati_schedule(Ellipse(), I3, I2, 16)
+    assert riccati_schedule(Ellipse(), I3.tolist(), I2, 16) is a  # equal inputs: the same schedule, no solve
+    for other in (riccati_schedule(Ellipse(r1=1.4), I3, I2, 16), riccati_schedule(Ellipse(), 2 * I3, I2, 16),
+                  riccati_schedule(Ellipse(), I3, I2, 16, frozen=True), riccati_schedule(Ellipse(), I3, I2, 8)):
+        assert other is not a
+    K2, _ = riccati_schedule(Ellipse(), 2 * I3, I2, 16)
+    assert K2.rows != a[0].rows  # a different Q gives different gains, not a stale cached schedule
