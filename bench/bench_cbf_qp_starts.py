@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import lanebench  # noqa: F401  (first: one BLAS thread before numpy loads)
+import numpy as np
+from bench_nmpc_lane import closed_loops, scenario_sets
 
-import numpy as np  # noqa: E402
-from bench_nmpc_lane import scenario_sets  # noqa: E402
-
-from lanebench.compare.metrics import metrics  # noqa: E402
-from lanebench.compare.simulate import simulate  # noqa: E402
-from lanebench.controllers import make  # noqa: E402
+from lanebench.compare.metrics import metrics
 
 ROWS = {
     "lqr_cbf_qp, start = fixed": dict(start="fixed"),
@@ -29,26 +26,20 @@ def main() -> None:
     sets, chosen = scenario_sets(__doc__.splitlines()[0], [
         "reference", "row", "starts with h_l(0) < 0", "runs leaving the lane", "of them certified", "min h_l [m]",
         "updates (median)", "min inter-event [ms]"])
-    for name, scenarios in sets:
-        for i, (label, params) in enumerate(ROWS.items()):
-            if chosen and i not in chosen:
-                continue
-            uncertified = left = left_certified = 0
-            h_min, updates, gap = np.inf, [], np.inf
-            for sc in scenarios:
-                tr = simulate(make("cbf_qp", nominal="lqr", **params), sc, seed=0)
-                if tr.status != "ok":
-                    raise SystemExit(f"{name} {label}: {tr.status}: {tr.message}")
-                m, d = metrics(tr, sc), tr.diagnostics
-                certified = d["start_certified"] == 1.0
-                uncertified += not certified
-                left += m["violated"]
-                left_certified += m["violated"] and certified
-                h_min = min(h_min, d["h_min"])
-                updates.append(m["updates"])
-                gap = min(gap, m["min_interevent"])
-            print(f"| {name} | {label} | {uncertified}/{len(scenarios)} | {left}/{len(scenarios)} | {left_certified} | "
-                  f"{h_min:.2e} | {np.median(updates):.0f} | {gap * 1e3:.0f} |", flush=True)
+    for name, label, runs in closed_loops(sets, ROWS, chosen, "cbf_qp", nominal="lqr"):
+        uncertified = left = left_certified = 0
+        h_min, updates, gap = np.inf, [], np.inf
+        for sc, tr in runs:
+            m, d = metrics(tr, sc), tr.diagnostics
+            certified = d["start_certified"] == 1.0
+            uncertified += not certified
+            left += m["violated"]
+            left_certified += m["violated"] and certified
+            h_min = min(h_min, d["h_min"])
+            updates.append(m["updates"])
+            gap = min(gap, m["min_interevent"])
+        print(f"| {name} | {label} | {uncertified}/{len(runs)} | {left}/{len(runs)} | {left_certified} | "
+              f"{h_min:.2e} | {np.median(updates):.0f} | {gap * 1e3:.0f} |", flush=True)
     print(f"load after: {os.getloadavg()}")
 
 

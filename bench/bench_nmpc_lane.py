@@ -11,20 +11,18 @@ tangent. Box |v|, |w| <= 6.04, dt = 1 ms. Safety is judged on the plant state at
 
 from __future__ import annotations
 
+import argparse
+import math
 import os
+import platform
+from datetime import datetime, timezone
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import lanebench  # noqa: F401  (first: one BLAS thread before numpy loads)
+import numpy as np
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import platform  # noqa: E402
-from datetime import datetime, timezone  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from lanebench.compare.simulate import simulate  # noqa: E402
-from lanebench.controllers import make  # noqa: E402
-from lanebench.plants import Ellipse, FigureEight, Limits, Scenario, Sine  # noqa: E402
+from lanebench.compare.simulate import simulate
+from lanebench.controllers import make
+from lanebench.plants import Ellipse, FigureEight, Limits, Scenario, Sine
 
 REFERENCES = {"ellipse": Ellipse(), "figure_eight": FigureEight(), "sine": Sine()}
 SETTINGS = {
@@ -64,29 +62,39 @@ def scenario_sets(description: str, columns: list[str]) -> tuple[list[tuple[str,
     return sets, args.settings or []
 
 
+def closed_loops(sets, rows: dict, chosen: list[int], kind: str, **fixed):
+    """(reference name, row label, [(scenario, trace), ...]) for each chosen row of ``rows`` (label -> config
+    of ``kind``) on every start; a run that does not end ``ok`` stops the benchmark."""
+    for name, scenarios in sets:
+        for i, (label, params) in enumerate(rows.items()):
+            if chosen and i not in chosen:
+                continue
+            runs = []
+            for sc in scenarios:
+                tr = simulate(make(kind, **fixed, **params), sc, seed=0)
+                if tr.status != "ok":
+                    raise SystemExit(f"{name} {label}: {tr.status}: {tr.message}")
+                runs.append((sc, tr))
+            yield name, label, runs
+
+
 def main() -> None:
     sets, chosen = scenario_sets(__doc__.splitlines()[0], [
         "reference", "setting", "runs leaving the lane", "worst excursion [m]", "runs with a failed solve", "failures",
         "fallbacks", "update p50 [ms]"])
-    for name, scenarios in sets:
-        for i, (label, params) in enumerate(SETTINGS.items()):
-            if chosen and i not in chosen:
-                continue
-            left, worst, failed, failures, fallbacks, times = 0, 0.0, 0, 0, 0, []
-            for sc in scenarios:
-                tr = simulate(make("nmpc", **params), sc, seed=0)
-                if tr.status != "ok":
-                    raise SystemExit(f"{name} {label}: {tr.status}: {tr.message}")
-                excess = np.abs(sc.lane.offsets(tr.x, tr.t, "geometric")).max() - sc.lane_half_width
-                left += excess > 0
-                worst = max(worst, excess)
-                failed += tr.diagnostics["failures"] > 0
-                failures += int(tr.diagnostics["failures"])
-                fallbacks += int(tr.diagnostics["fallbacks"])
-                times.append(tr.update_time)
-            p50 = np.median(np.concatenate(times)) * 1e3
-            print(f"| {name} | {label} | {left}/{len(scenarios)} | {max(worst, 0.0):.4f} | {failed}/{len(scenarios)} | "
-                  f"{failures} | {fallbacks} | {p50:.3f} |", flush=True)
+    for name, label, runs in closed_loops(sets, SETTINGS, chosen, "nmpc"):
+        left, worst, failed, failures, fallbacks, times = 0, 0.0, 0, 0, 0, []
+        for sc, tr in runs:
+            excess = np.abs(sc.lane.offsets(tr.x, tr.t, "geometric")).max() - sc.lane_half_width
+            left += excess > 0
+            worst = max(worst, excess)
+            failed += tr.diagnostics["failures"] > 0
+            failures += int(tr.diagnostics["failures"])
+            fallbacks += int(tr.diagnostics["fallbacks"])
+            times.append(tr.update_time)
+        p50 = np.median(np.concatenate(times)) * 1e3
+        print(f"| {name} | {label} | {left}/{len(runs)} | {max(worst, 0.0):.4f} | {failed}/{len(runs)} | "
+              f"{failures} | {fallbacks} | {p50:.3f} |", flush=True)
     print(f"load after: {os.getloadavg()}")
 
 
