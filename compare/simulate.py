@@ -136,7 +136,7 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 if lag:
                     pending, missed = (k + lag, (v, w)), False
                 else:
-                    if latency is None:
+                    if app_k is not upd_k:  # without latency they are the same lists
                         app_k.append(k)
                         app_u.append((v, w))
                     held = (v, w)

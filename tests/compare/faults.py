@@ -77,7 +77,7 @@ def inject_solver_failures(ctrl, rate: float) -> None:
 
     def reset_then_wrap(problem, *, seed):
         reset(problem, seed=seed)
-        faults = injected(seed, rate, 100 * problem.steps)
+        faults = injected(seed, rate, 2 * problem.steps)  # at most two solves per update (nmpc's cold re-solve)
         ctrl.solver_faults = faults
         if hasattr(ctrl, "_qp"):
             qp, solve = ctrl._qp, ctrl._qp.solve
