@@ -23,13 +23,12 @@ import pandas as pd
 from scipy import stats as sps
 
 from lanebench.compare.metrics import METRIC
-from lanebench.compare.tables import check_metrics, format_cell, numeric
+from lanebench.compare.tables import TAINTED, check_metrics, format_cell, numeric
 from lanebench.plants.errors import LanebenchError
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 20240  # default seed of the bootstrap resampling
-TAINTED = " †"  # appended to the cells of a row that summarises errored or diverged runs
 STAT_METRICS = ("time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper", "updates",
                 "compute_p50_ms")  # the default selection; what each one is comes from compare.metrics.METRIC
 

@@ -20,6 +20,7 @@ from lanebench.plants.errors import LanebenchError, UnknownNameError
 DEFAULT_METRICS = ("violated", "time_outside", "max_excursion", "min_margin", "rms_pos", "J_quad", "J_paper",
                    "updates", "reduction_pct", "compute_p50_ms", "compute_total_s")
 FORMATS = ("md", "csv", "latex")
+TAINTED = " †"  # appended to the cells of a row that summarises errored or diverged runs (stats.stats_table)
 COMPARISON_NOTE = ("Cells: medians over the seeds (runs with status ok or diverged) of each (scenario, controller); "
                    "violation rate: the fraction of those runs that left the lane; runs: all runs; failed: runs "
                    "whose status is not ok.")
@@ -168,8 +169,8 @@ def latex_escape(text: str) -> str:
 def latex_cell(text: str) -> str:
     """A cell in LaTeX: escaped; in a cell of numbers a minus sign as $-$ (not a hyphen), inf as $\\infty$,
     no value (–) as -- and a trailing dagger as \\dag."""
-    if text.endswith(" †"):  # stats.TAINTED: the row holds errored or diverged runs
-        return latex_cell(text[:-2]) + r"~\dag"
+    if text.endswith(TAINTED):  # the row holds errored or diverged runs
+        return latex_cell(text[:-len(TAINTED)]) + r"~\dag"
     if not _NUMBERS.fullmatch(text):
         return latex_escape(text)
     text = re.sub(r"(?<![\w.])(-?)inf\b", lambda m: f"${m.group(1)}\\infty$", text)
