@@ -22,15 +22,16 @@ from lanebench.compare.metrics import METRIC
 from lanebench.compare.store import atomic_write, invocations, read_runs
 from lanebench.compare.tables import load_summary, render
 
-def reproduce_commands(out: Path, suite_name: str) -> list[str]:
+def reproduce_commands(out: Path, suite_name: str, found: list[dict] | None = None) -> list[str]:
     """The ``lanebench run`` commands that reproduce the results in ``out`` (into the same folder): one per
     distinct recorded invocation, oldest first, so folders filled by several runs (``--only`` subsets,
     ``--mix``) are reproduced row by row.
 
     Without a recorded invocation (results written through the API, not ``lanebench run``) the suite
-    is named by ``suite_name``, which ``lanebench run`` resolves for shipped suites.
+    is named by ``suite_name``, which ``lanebench run`` resolves for shipped suites. ``found``: the
+    recorded invocations when already read (``store.invocations(out)``).
     """
-    found = invocations(out)
+    found = invocations(out) if found is None else found
     if not found:
         return [f"lanebench run {shlex.quote(suite_name)} --out {shlex.quote(str(out))}"]
     commands = []
@@ -59,28 +60,30 @@ FIGURE_CAPTIONS = {
 }
 
 
-def _citation(out: Path) -> list[str]:
+def _source(record: dict) -> str:
+    """The SHA-256 of the lanebench sources in a run's code fingerprint."""
+    return (record.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")
+
+
+def _citation(runs: list[dict], found: list[dict]) -> list[str]:
     """How to cite these results: lanebench version and source hash, the suite file and its SHA-256."""
-    runs = read_runs(out)
-    sources = Counter((r.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")
-                      for r in runs)
+    sources = Counter(map(_source, runs))
     line = (f"Results of lanebench {__version__} (sources SHA-256 `{sources.most_common(1)[0][0]}`)"
             if sources else f"Results of lanebench {__version__}")
-    found = invocations(out)
     if found:
         suites = dict.fromkeys(f"`{Path(i['suite']).name}` (file SHA-256 `{i['suite_sha256']}`)" for i in found)
         line += f" on the suite{'s' * (len(suites) > 1)} " + ", ".join(suites)
     return [line + "; package versions and platform under Provenance, the command under Reproduce."]
 
 
-def _provenance(out: Path) -> list[str]:
+def _provenance(runs: list[dict], found: list[dict]) -> list[str]:
     """Counts of statuses, commits, versions and platforms over every stored run."""
     commits, versions, platforms, statuses, suites = Counter(), Counter(), Counter(), Counter(), Counter()
     sources = Counter()
-    for r in read_runs(out):
+    for r in runs:
         p = r.get("provenance", {})
         commits[p.get("git_commit") or "unknown"] += 1
-        sources[(r.get("fingerprint") or {}).get("lanebench", {}).get("source_sha256", "none recorded")] += 1
+        sources[_source(r)] += 1
         versions[json.dumps(p.get("versions", {}), sort_keys=True)] += 1
         platforms[f"{p.get('platform')} ({p.get('machine')}), Python {p.get('python')}"] += 1
         statuses[r.get("status")] += 1
@@ -94,7 +97,7 @@ def _provenance(out: Path) -> list[str]:
         lines.append(f"- versions ({n} runs): " + ", ".join(f"{k} {x}" for k, x in json.loads(v).items()))
     lines += [f"- platform ({n} runs): {p}" for p, n in platforms.most_common()]
     seen = {}
-    for info in invocations(out):  # each suite file once, with its last start
+    for info in found:  # each suite file once, with its last start
         seen[(info["suite"], info["suite_sha256"])] = info["time_utc"]
     for (suite, digest), started in seen.items():
         lines.append(f"- suite file `{suite}`, SHA-256 `{digest}` (copy: `suites/{digest[:16]}.toml`), "
@@ -147,8 +150,9 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
             lines += [f"![{caption}]({rel(path)})", f"*{caption}* ([PDF]({rel(path.with_suffix('.pdf'))}))", ""]
     for folder in (out, out / "falsify"):  # `lanebench falsify` writes into DIR/falsify by default
         lines += falsify.report_lines(folder, dest.parent)
-    lines += ["## How to cite", "", *_citation(out), "", "## Provenance", "", *_provenance(out), "", "## Reproduce",
-              "", "```sh", *reproduce_commands(out, str(summary["suite"].iloc[0])),
+    runs, found = read_runs(out), invocations(out)
+    lines += ["## How to cite", "", *_citation(runs, found), "", "## Provenance", "", *_provenance(runs, found), "",
+              "## Reproduce", "", "```sh", *reproduce_commands(out, str(summary["suite"].iloc[0]), found),
               f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
               "```", "",
               "Run results depend only on the suite (its runs' seeds derive from the suite seed and each run's "
