@@ -22,6 +22,7 @@ from lanebench.compare.metrics import METRIC
 from lanebench.compare.store import atomic_write, invocations, read_runs
 from lanebench.compare.tables import load_summary, render
 
+
 def reproduce_commands(out: Path, suite_name: str, found: list[dict] | None = None) -> list[str]:
     """The ``lanebench run`` commands that reproduce the results in ``out`` (into the same folder): one per
     distinct recorded invocation, oldest first, so folders filled by several runs (``--only`` subsets,

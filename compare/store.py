@@ -199,6 +199,7 @@ def finished_records(out: Path) -> dict[str, dict]:
 
 
 def finished_ids(out: Path) -> set[str]:
+    """The run ids of ``finished_records``."""
     return set(finished_records(out))
 
 
