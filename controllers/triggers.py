@@ -127,9 +127,7 @@ class SafetyEvent(StateError):
 
     def __init__(self, margin: float = 0.05, sigma: float = 0.1, eps: float = 0.02):
         super().__init__(sigma, eps)
-        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not math.isfinite(margin) or margin <= 0:
-            raise ConfigError("trigger.margin", margin, "must be a positive number [m/s]")
-        self.margin = float(margin)
+        self.margin = check_number("trigger.margin", margin, "positive", "m/s")
         self._condition = None
 
     def bind(self, condition) -> None:
