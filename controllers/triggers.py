@@ -157,10 +157,9 @@ def make_trigger(spec) -> Trigger:
     if kind not in TRIGGERS:
         raise UnknownNameError("trigger kind", str(kind), list(TRIGGERS))
     cls = TRIGGERS[kind]
-    accepted = [name for name in inspect.signature(cls).parameters]
+    accepted = inspect.signature(cls).parameters
     check_keys(params, accepted, "trigger.", kind)
-    missing = [name for name, p in inspect.signature(cls).parameters.items()
-               if p.default is inspect.Parameter.empty and name not in params]
+    missing = [name for name, p in accepted.items() if p.default is inspect.Parameter.empty and name not in params]
     if missing:
         raise ConfigError(f"trigger.{missing[0]}", None, f"is required by a {kind} trigger")
     return cls(**params)
