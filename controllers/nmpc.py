@@ -166,7 +166,7 @@ def lane_distance_bound(p, frame, kappa: float):
     """(|b| + kappa a^2 / 2 as its two sides (b + q, -b + q)) of eq. (L1) for the point p against the path
     frame (c_x, c_y, t_x, t_y); works on floats, numpy arrays and casadi expressions."""
     dx, dy = p[0] - frame[0], p[1] - frame[1]
-    a, b = frame[2] * dx + frame[3] * dy, -frame[3] * dx + frame[2] * dy
+    a, b = to_frame(dx, dy, frame[2], frame[3])
     q = 0.5 * kappa * a * a
     return b + q, q - b
 
@@ -464,7 +464,7 @@ class NMPC(Controller):
             out[:] = math.nan
             return
         s0, cx, cy, tx, ty = self._foot(x)
-        d_signed = -ty * (x[0] - cx) + tx * (x[1] - cy)
+        d_signed = to_frame(x[0] - cx, x[1] - cy, tx, ty)[1]
         d0 = abs(d_signed)
         j = self._shift_index(t)
         if 0 <= j < N and self._plan_xy is not None:  # stages 2..N from the previous plan's stages k + j
@@ -516,7 +516,7 @@ class NMPC(Controller):
         if self._geometric:
             s = self._s0 + self._offsets
             zeta = self.problem.reference.states(s)
-            zeta[:, 2] += 2.0 * math.pi * round((p[2] - zeta[0, 2]) / (2.0 * math.pi))
+            zeta[:, 2] += nearest_turn(zeta[0, 2], p[2])
             w[states.ravel()] = zeta.ravel()
             w[self._u_index] = self.problem.reference.feedforwards(s[:-1]).ravel()
         else:
@@ -600,7 +600,7 @@ class NMPC(Controller):
         if not all(math.isfinite(float(v)) for v in (*x, *u)):
             return False
         _, cx, cy, tx, ty = self._foot(x)
-        B_1 = max(self._bound, abs(-ty * (x[0] - cx) + tx * (x[1] - cy)))
+        B_1 = max(self._bound, abs(to_frame(x[0] - cx, x[1] - cy, tx, ty)[1]))
         if interval_bulge(u, self.config.delta, self._kappa, self._r_hw) > self._r_hw - B_1:
             return False
         z, M = tuple(x), self.config.substeps
