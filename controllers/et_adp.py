@@ -156,6 +156,7 @@ class EtADP(Controller):
         self._schedule_fn = SCHEDULES[cfg.schedule]
         self._barrier_fn = (bounded_barrier if cfg.schedule == "cosine" else
                             lambda h, r, k_p, c: repaired_barrier(h, r, k_p, c, self._schedule_fn))
+        self._B_clamp = cfg.k_p * self._schedule_fn(cfg.h_min, self._r_top)[0] / cfg.h_min  # B at h = h_min
         ref = problem.reference
         self._reference = ref
         self._dt = problem.dt
@@ -416,7 +417,7 @@ class EtADP(Controller):
             cfg = self.config
             if h < cfg.h_min and cfg.barrier_guard == "clamp":
                 self.guard_barrier += 1
-                r += cfg.k_p * self._schedule_fn(cfg.h_min, self._r_top)[0] / cfg.h_min
+                r += self._B_clamp
             else:
                 r += cfg.k_p * obs[20] / h if h > 0 else math.inf   # B = k_p s / h_cbf
         gp2 = self._gp2 if self._gp2_t == t else self._threshold_terms(obs)
