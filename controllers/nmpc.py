@@ -472,10 +472,11 @@ class NMPC(Controller):
             X, S = self._plan_xy, self._frames_s
             P = X[src] + over[:, None] * (X[N] - X[N - 1])
             hint = S[src] + over * (S[N] - S[N - 1])
+            c, tan = ref.path_frames(hint)
         else:  # cold: frames along the path from the measured position's foot at the reference's pace
             hint = s0 + self._offsets[2:]
-            P = ref.path_frames(hint)[0]
-        c, tan = ref.path_frames(hint)
+            c, tan = ref.path_frames(hint)
+            P = c
         # one Gauss-Newton step s += t'(P - c) / |c'(s)|, |c'| taken as v_d of the stage's time (any s gives a
         # valid frame: the step only moves it towards the foot point)
         s = hint + ((P - c) * tan).sum(axis=1) / self._speeds
