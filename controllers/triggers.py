@@ -127,9 +127,7 @@ class SafetyEvent(StateError):
 
     def __init__(self, margin: float = 0.05, sigma: float = 0.1, eps: float = 0.02):
         super().__init__(sigma, eps)
-        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not math.isfinite(margin) or margin <= 0:
-            raise ConfigError("trigger.margin", margin, "must be a positive number [m/s]")
-        self.margin = float(margin)
+        self.margin = check_number("trigger.margin", margin, "positive", "m/s")
         self._condition = None
 
     def bind(self, condition) -> None:
@@ -159,10 +157,9 @@ def make_trigger(spec) -> Trigger:
     if kind not in TRIGGERS:
         raise UnknownNameError("trigger kind", str(kind), list(TRIGGERS))
     cls = TRIGGERS[kind]
-    accepted = [name for name in inspect.signature(cls).parameters]
+    accepted = inspect.signature(cls).parameters
     check_keys(params, accepted, "trigger.", kind)
-    missing = [name for name, p in inspect.signature(cls).parameters.items()
-               if p.default is inspect.Parameter.empty and name not in params]
+    missing = [name for name, p in accepted.items() if p.default is inspect.Parameter.empty and name not in params]
     if missing:
         raise ConfigError(f"trigger.{missing[0]}", None, f"is required by a {kind} trigger")
     return cls(**params)
