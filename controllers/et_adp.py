@@ -145,13 +145,17 @@ class EtADP(Controller):
         return None if self.config.event_rule == "eq36" else super().default_trigger()
 
     # --- run set-up ---------------------------------------------------------------------------
+    def check(self, problem: Problem) -> None:
+        """The look-ahead point must fit in the lane (l < r_hw), as for cbf_qp: refused at suite load."""
+        r_hw = problem.lane.half_width
+        if self.config.lookahead >= r_hw:
+            raise ConfigError("lookahead", self.config.lookahead, f"must be below the lane half-width r_hw = {r_hw} m")
+
     def reset(self, problem: Problem, *, seed: int) -> None:
         super().reset(problem, seed=seed)
         cfg = self.config
         self.ubar = tuple(cfg.ubar) if cfg.ubar is not None else tuple(problem.mismatch_bound)
         self.r_hw = problem.lane.half_width
-        if cfg.lookahead >= self.r_hw:
-            raise ConfigError("lookahead", cfg.lookahead, f"must be below the lane half-width r_hw = {self.r_hw} m")
         self._l, self._r_top = cfg.lookahead, self.r_hw - cfg.lookahead   # h in (-inf, r_top]
         self._schedule_fn = SCHEDULES[cfg.schedule]
         self._barrier_fn = (bounded_barrier if cfg.schedule == "cosine" else
