@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from lanebench.compare import plots
-from lanebench.compare.runner import Batch, current_code, executor, stale_because
+from lanebench.compare.runner import Batch, Progress, current_code, executor, stale_because
 from lanebench.compare.store import atomic_write, folder_lock, json_bytes, read_record, read_runs, write_summary
 from lanebench.compare.suite import PROFILE_AXES, RunSpec, Suite, SuiteError, draw_spec, load_suite
 from lanebench.compare.tables import render
@@ -308,16 +308,7 @@ def check_options(suite: Suite, controllers, scenarios, budget: int, method: str
 
 
 def _falsify_locked(suite, out, sids, cids, boxes, budget, method, seed, jobs, dask, until_violation, progress):
-    total, count = budget * len(sids) * len(cids), 0
-
-    def finished() -> None:
-        nonlocal count
-        count += 1
-        if progress:
-            progress(count, total)
-
-    if progress:
-        progress(0, total)
+    finished = Progress(progress, budget * len(sids) * len(cids))
     searches = []
     with executor(jobs, dask, batch_size(max(box.dim for box in boxes.values()))) as run:
         for sid in sids:
@@ -332,9 +323,7 @@ def _falsify_locked(suite, out, sids, cids, boxes, budget, method, seed, jobs, d
                     _cmaes(box.dim, budget, rng, evaluate, until_violation, search)
                 else:
                     _random(box.dim, budget, rng, evaluate, until_violation, batch_size(box.dim), search)
-                count = budget * (len(searches) + 1)  # a search that stopped early counts as done
-                if progress:
-                    progress(count, total)
+                finished.set(budget * (len(searches) + 1))  # a search that stopped early counts as done
                 searches.append(search)
     write_summary(out, read_runs(out))
     return searches

@@ -209,16 +209,7 @@ def _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix) -> l
     if stale:
         (notify or _warn)(_stale_message(stale))
     todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
-    total, count = len(runs), len(runs) - len(todo)
-    if progress:
-        progress(count, total)
-
-    def finished() -> None:
-        nonlocal count
-        count += 1
-        if progress:
-            progress(count, total)
-
+    finished = Progress(progress, len(runs), len(runs) - len(todo))
     if todo:
         with executor(jobs, dask, len(todo)) as run:
             run(todo, out, finished, code)
@@ -227,6 +218,23 @@ def _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix) -> l
     ours = {r["run_id"] for r in records}
     write_summary(out, records + [r for r in by_id.values() if r["run_id"] not in ours])
     return records
+
+
+class Progress:
+    """``finished()`` for a batch: reports progress(count, total) now and after each call (count + 1);
+    ``set(count)`` reports a count jumped to (falsify: a search that stopped early)."""
+
+    def __init__(self, progress: Callable[[int, int], None] | None, total: int, count: int = 0):
+        self.progress, self.total = progress, total
+        self.set(count)
+
+    def set(self, count: int) -> None:
+        self.count = count
+        if self.progress:
+            self.progress(count, self.total)
+
+    def __call__(self) -> None:
+        self.set(self.count + 1)
 
 
 Batch = Callable[[list[RunSpec], Path, Callable[[], None], dict], None]
