@@ -24,20 +24,14 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import lanebench
-from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
 from lanebench.compare.store import (finished_records, folder_lock, forget, read_runs, remove_stale_temporaries,
                                      write_run, write_summary)
-from lanebench.compare.suite import RunSpec, Suite, SuiteError
+from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_controller
 from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
-
-
-def _build(spec: dict):
-    """The controller of a resolved controller spec (``kind`` and its config keys)."""
-    return controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"})
 
 
 def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
@@ -59,7 +53,7 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     try:
         for module in spec.imports:  # user modules (--import, kind = "module:Class"): a fresh worker needs them
             importlib.import_module(module)
-        controller = _build(spec.controller)
+        controller = build_controller(spec.controller)
         record["fingerprint"] = code if code is not None else fingerprint(controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
@@ -140,7 +134,7 @@ def current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
     for r in runs:
         if r.controller_id not in code:
             try:
-                code[r.controller_id] = fingerprint(_build(r.controller))
+                code[r.controller_id] = fingerprint(build_controller(r.controller))
             except Exception:  # the run will record the failure as its status
                 code[r.controller_id] = None
     return code

@@ -525,12 +525,17 @@ def _scenario(row: dict, where: str) -> dict:
     return scenario.to_spec()
 
 
+def build_controller(spec: dict):
+    """The controller of a resolved controller spec (``kind`` and its config keys)."""
+    return controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"})
+
+
 def _check_pairs(scenarios: list, rows: list[tuple[str, dict]]) -> None:
     """Refuse a controller row that cannot work on a scenario case (``Controller.check``).
 
     Checked once per distinct Problem (x0, noise and disturbance are not part of it).
     """
-    built = [controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"}) for _, spec in rows]
+    built = [build_controller(spec) for _, spec in rows]
     for sid, (_, cases) in scenarios:
         distinct = {json.dumps([case.spec[k] for k in PROBLEM_KEYS], sort_keys=True): case for case in cases}
         for case in distinct.values():
