@@ -24,20 +24,14 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import lanebench
-from lanebench import controllers
 from lanebench.compare.metrics import metrics
 from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
 from lanebench.compare.store import (finished_records, folder_lock, forget, read_runs, remove_stale_temporaries,
                                      write_run, write_summary)
-from lanebench.compare.suite import RunSpec, Suite, SuiteError
+from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_controller
 from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
-
-
-def _build(spec: dict):
-    """The controller of a resolved controller spec (``kind`` and its config keys)."""
-    return controllers.make(spec["kind"], **{k: v for k, v in spec.items() if k != "kind"})
 
 
 def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
@@ -59,7 +53,7 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
     try:
         for module in spec.imports:  # user modules (--import, kind = "module:Class"): a fresh worker needs them
             importlib.import_module(module)
-        controller = _build(spec.controller)
+        controller = build_controller(spec.controller)
         record["fingerprint"] = code if code is not None else fingerprint(controller)
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
@@ -140,7 +134,7 @@ def current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
     for r in runs:
         if r.controller_id not in code:
             try:
-                code[r.controller_id] = fingerprint(_build(r.controller))
+                code[r.controller_id] = fingerprint(build_controller(r.controller))
             except Exception:  # the run will record the failure as its status
                 code[r.controller_id] = None
     return code
@@ -209,16 +203,7 @@ def _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix) -> l
     if stale:
         (notify or _warn)(_stale_message(stale))
     todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
-    total, count = len(runs), len(runs) - len(todo)
-    if progress:
-        progress(count, total)
-
-    def finished() -> None:
-        nonlocal count
-        count += 1
-        if progress:
-            progress(count, total)
-
+    finished = Progress(progress, len(runs), len(runs) - len(todo))
     if todo:
         with executor(jobs, dask, len(todo)) as run:
             run(todo, out, finished, code)
@@ -227,6 +212,23 @@ def _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix) -> l
     ours = {r["run_id"] for r in records}
     write_summary(out, records + [r for r in by_id.values() if r["run_id"] not in ours])
     return records
+
+
+class Progress:
+    """``finished()`` for a batch: reports progress(count, total) now and after each call (count + 1);
+    ``set(count)`` reports a count jumped to (falsify: a search that stopped early)."""
+
+    def __init__(self, progress: Callable[[int, int], None] | None, total: int, count: int = 0):
+        self.progress, self.total = progress, total
+        self.set(count)
+
+    def set(self, count: int) -> None:
+        self.count = count
+        if self.progress:
+            self.progress(count, self.total)
+
+    def __call__(self) -> None:
+        self.set(self.count + 1)
 
 
 Batch = Callable[[list[RunSpec], Path, Callable[[], None], dict], None]
