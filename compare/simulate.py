@@ -10,7 +10,8 @@ state the step started from. With a scenario ``latency`` of L steps, an input re
 is held from step k + L on (the previous one acts until then); while a request is in flight the
 controller is not sampled, and a trigger that fires meanwhile counts one deadline miss for that
 request.
-``update()`` (inside ``sample``) and ``due()`` are timed separately with perf_counter.
+``update()`` (inside ``sample``) and ``due()`` are timed separately with perf_counter (one clock
+read ends the ``due()`` span and starts the ``update()`` span of the same step).
 A controller that raises ends the run with status ``error``, one that returns a
 non-finite input with ``diverged``; both keep the trace up to that step and the
 traceback. The loop is scalar Python on purpose: a dozen small numpy calls per step
@@ -22,7 +23,9 @@ from __future__ import annotations
 import math
 import numbers
 import traceback
+from bisect import bisect_left
 from dataclasses import dataclass, field
+from itertools import chain
 from time import perf_counter
 
 import numpy as np
@@ -93,6 +96,8 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
     try:
         controller.reset(Problem.from_scenario(scenario), seed=seed)
         due, sample, advance = controller.due, controller.sample, controller.advance
+        if getattr(advance, "__func__", None) is Controller.advance:  # the base class's no-op
+            advance = None
         for k in range(N):
             t = k * dt
             if noisy:
@@ -110,23 +115,27 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
             if k:
                 t0 = perf_counter()
                 fire = due(t, meas, held)
-                due_time += perf_counter() - t0
+                t1 = perf_counter()
+                due_time += t1 - t0
                 due_calls += 1
                 if fire and pending is not None:  # the processor is still computing the last request
                     misses += not missed
                     missed, fire = True, False
             else:
                 fire = True
+                t1 = perf_counter()
             if fire:
-                t0 = perf_counter()
                 u = sample(t, meas)
-                upd_dt.append(perf_counter() - t0)
-                if not _two_reals(u):
+                upd_dt.append(perf_counter() - t1)
+                if type(u) is tuple and len(u) == 2 and type(u[0]) is float and type(u[1]) is float:
+                    v, w = u  # the built-ins' return type: no conversion or check needed
+                elif _two_reals(u):
+                    v, w = float(u[0]), float(u[1])
+                else:
                     status, message = "error", (f"controller {getattr(controller, 'name', '') or type(controller).__name__}"
                                                 f": update() returned {u!r} at t = {t:.6g} s (step {k}); "
                                                 "expected two real numbers (v, w)")
                     break
-                v, w = float(u[0]), float(u[1])
                 if not (math.isfinite(v) and math.isfinite(w)):
                     status, message = "diverged", f"non-finite input u = ({v}, {w}) at t = {t:.6g} s (step {k})"
                     break
@@ -151,7 +160,8 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 pv, pw = vc, wc
             x, y, th = step(x, y, th, gv * pv + dv, gw * pw + dw, dt)
             states.append((x, y, th))
-            advance(t, meas, (vc, wc), dt)
+            if advance is not None:
+                advance(t, meas, (vc, wc), dt)
         else:
             k = N
     except Exception:
@@ -169,22 +179,27 @@ def _two_reals(u) -> bool:
     return all(type(e) is float or isinstance(e, numbers.Real) and not isinstance(e, (bool, np.bool_)) for e in u)
 
 
+def _rows(tuples: list, width: int) -> np.ndarray:
+    """A list of equal-length tuples of floats as a (len, width) array (faster than np.array on a list)."""
+    return np.fromiter(chain.from_iterable(tuples), float, width * len(tuples)).reshape(-1, width)
+
+
 def _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls, misses, status, message,
            controller):
     """Assemble the arrays of a run that completed k steps (held inputs forward-filled from the steps
     app_k at which they started to act; zero before the first)."""
-    X = np.array(states[:k + 1], dtype=float)
+    X = _rows(states[:k + 1], 3)
     bad = ~np.isfinite(X).all(axis=1)
     if bad.any() and status == "ok":
         k = int(np.argmax(bad)) - 1
         status, message = "diverged", f"non-finite plant state at t = {(k + 1) * scenario.dt:.6g} s (step {k + 1})"
         X = X[:k + 1]
     updated = np.zeros(k, dtype=bool)
-    updated[[i for i in upd_k if i < k]] = True
-    app_k = [i for i in app_k if i < k]
+    updated[np.fromiter(upd_k, np.intp, len(upd_k))[:bisect_left(upd_k, k)]] = True  # steps in increasing order
+    n_app = bisect_left(app_k, k)
     applied = np.zeros(k, dtype=bool)
-    applied[app_k] = True
-    held = np.vstack([np.zeros((1, 2)), np.array(app_u[:len(app_k)], dtype=float).reshape(-1, 2)])
+    applied[np.fromiter(app_k, np.intp, len(app_k))[:n_app]] = True
+    held = np.vstack([np.zeros((1, 2)), _rows(app_u[:n_app], 2)])
     u_cmd = held[np.cumsum(applied)]
     lim = scenario.limits
     u = np.clip(u_cmd, lim.lower, lim.upper)
@@ -196,5 +211,5 @@ def _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls
         if status == "ok":
             status, message = "error", "diagnostics() failed:\n" + traceback.format_exc()
     return Trace(t=t, x=X, x_ref=scenario.reference.states(t), u=u, u_cmd=u_cmd, updated=updated,
-                 update_time=np.array(upd_dt), due_time=due_time, due_calls=due_calls, applied=applied,
+                 update_time=np.fromiter(upd_dt, float, len(upd_dt)), due_time=due_time, due_calls=due_calls, applied=applied,
                  deadline_misses=misses, status=status, message=message, diagnostics=diagnostics)
