@@ -31,6 +31,7 @@ from time import perf_counter
 import numpy as np
 
 from lanebench.controllers.base import Controller, Problem
+from lanebench.controllers.triggers import Trigger
 from lanebench.plants import Scenario
 
 NOISE_STREAM = 7919  # second SeedSequence word of the measurement-noise stream: shared by all controllers
@@ -95,9 +96,7 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
     k = 0
     try:
         controller.reset(Problem.from_scenario(scenario), seed=seed)
-        due, sample, advance = controller.due, controller.sample, controller.advance
-        if getattr(advance, "__func__", None) is Controller.advance:  # the base class's no-op
-            advance = None
+        due, sample, advance = _entry_points(controller)
         for k in range(N):
             t = k * dt
             if noisy:
@@ -168,6 +167,21 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
         status, message = "error", traceback.format_exc()
     return _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls, misses, status, message,
                   controller)
+
+
+def _entry_points(controller: Controller):
+    """(due, sample, advance) of a reset controller, each the innermost call that does the same work:
+    the trigger's ``due`` for the base class's ``due``; ``update`` for the base class's ``sample`` when
+    the trigger's ``sampled`` is the base no-op; None for the base class's no-op ``advance``."""
+    def base(method, cls, name):
+        return getattr(method, "__func__", None) is getattr(cls, name)
+    due, sample, advance = controller.due, controller.sample, controller.advance
+    trigger = controller.trigger
+    if base(due, Controller, "due"):
+        due = trigger.due
+    if base(sample, Controller, "sample") and base(trigger.sampled, Trigger, "sampled"):
+        sample = controller.update
+    return due, sample, None if base(advance, Controller, "advance") else advance
 
 
 def _two_reals(u) -> bool:

@@ -174,3 +174,33 @@ def test_two_real_numbers_of_any_numeric_type_are_accepted(u):
 
     tr = simulate(Fine(), scenario(horizon=0.01), seed=0)
     assert tr.status == "ok" and tr.steps == 10 and np.allclose(tr.u_cmd, np.array(u, dtype=float))
+
+
+def test_overridden_sample_and_a_triggers_own_sampled_are_called_at_every_update():
+    """The engine calls the innermost hook that does the same work (simulate._entry_points); an overridden
+    sample() or a trigger that keeps state in sampled() must still be called, once per update."""
+    from lanebench.controllers.triggers import EveryStep
+
+    class Counting(EveryStep):
+        def reset(self, problem):
+            self.samples = 0
+
+        def sampled(self, t, x):
+            self.samples += 1
+
+    class Wrapped(Constant):
+        def reset(self, problem, *, seed):
+            super().reset(problem, seed=seed)
+            self.wrapped = 0
+
+        def sample(self, t, x):
+            self.wrapped += 1
+            return super().sample(t, x)
+
+    sc = scenario(horizon=0.05)
+    plain = Constant(trigger=Counting())
+    simulate(plain, sc)
+    assert plain.calls == plain.trigger.samples == sc.steps
+    wrapped = Wrapped(trigger=Counting())
+    simulate(wrapped, sc)
+    assert wrapped.wrapped == wrapped.calls == wrapped.trigger.samples == sc.steps
