@@ -258,7 +258,8 @@ def executor(jobs: int | None = None, dask: str | None = None, size: int | None 
         yield serial
     else:
         with _pool(workers) as pool:
-            yield lambda todo, out, finished, code: _run_pool(pool, todo, out, finished, code)
+            yield lambda todo, out, finished, code: _run_pool(pool, todo, out, finished, code,
+                                                              IN_FLIGHT_PER_WORKER * workers)
 
 
 def _pool_context():
@@ -285,15 +286,35 @@ def _pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
             pool.shutdown(wait=True, cancel_futures=True)
 
 
+IN_FLIGHT_PER_WORKER = 2  # runs submitted ahead per worker: none idles, and the parent holds O(workers) futures
+
+
+def _refill(in_flight, specs: Iterator[RunSpec], limit: int, submit: Callable) -> list:
+    """Submit the next runs of ``specs`` until ``limit`` are in flight; return the new futures.
+
+    Submitting a sweep's runs a few at a time keeps the parent's memory flat however many runs there are
+    (no queue of pending work items, no finished futures held)."""
+    new = []
+    while len(in_flight) + len(new) < limit and (spec := next(specs, None)) is not None:
+        new.append(submit(spec))
+    return new
+
+
 def _run_pool(pool: ProcessPoolExecutor, todo: list[RunSpec], out: Path, finished: Callable[[], None],
-              code: dict) -> None:
-    pending = {pool.submit(execute, spec, out, code[spec.controller_id]) for spec in todo}
+              code: dict, limit: int) -> None:
+    """Run ``todo`` on ``pool`` with at most ``limit`` runs submitted and not yet collected."""
+    specs = iter(todo)
+
+    def submit(spec):
+        return pool.submit(execute, spec, out, code[spec.controller_id])
+    pending = set(_refill((), specs, limit, submit))
     try:
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 fut.result()
                 finished()
+            pending.update(_refill(pending, specs, limit, submit))
     finally:
         for fut in pending:
             fut.cancel()
@@ -341,17 +362,29 @@ def _dask_client(address: str, jobs: int | None):
 
 
 def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], None], code: dict) -> None:
-    """Workers return (record, trace); this process stores each as it arrives and drops it, so
-    memory stays flat however many runs there are."""
+    """Workers return (record, trace); this process stores each as it arrives and drops it, and keeps
+    IN_FLIGHT_PER_WORKER runs per worker thread submitted (counted again as runs finish: workers may join
+    a remote scheduler), so the client's and the scheduler's memory stay flat however many runs there are."""
     from distributed import as_completed
 
-    futures = [client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
-               for spec in todo]
+    specs, in_flight, arrived = iter(todo), set(), as_completed()
+
+    def submit(spec):
+        fut = client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
+        arrived.add(fut)
+        return fut
+
+    def refill():
+        limit = IN_FLIGHT_PER_WORKER * max(1, sum(client.nthreads().values()))
+        in_flight.update(_refill(in_flight, specs, limit, submit))
+    refill()
     try:
-        for fut in as_completed(futures):
+        for fut in arrived:
             record, trace = fut.result()
+            in_flight.discard(fut)
             write_run(out, record, trace)
             fut.release()
             finished()
+            refill()
     finally:
-        client.cancel(futures)
+        client.cancel(list(in_flight))
