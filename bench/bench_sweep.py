@@ -17,10 +17,11 @@ Parts (``--parts``, comma-separated):
   parallel  the same runs (robustness.toml, every row, ``--parallel-draws`` draws per reference) through the
             CLI with --jobs 1 and --jobs 2, fresh folders: efficiency = T(1) / (2 T(2)) in wall time.
   dask      about ``--dask-runs`` runs of robustness.toml (every row, draws scaled up, ``--dask-horizon``)
-            with ``--dask local --jobs --dask-workers``: wall time, disk use of the results folder, and every
-            ``--interval`` s the resident memory of the client (the CLI process) and of its worker
-            processes, written to ``--dask-log`` (CSV) and summarised: memory at 10 %, 50 % and 100 % of the
-            runs and its slope [MB per 1000 runs] between 10 % and 95 % (flat memory: a slope near 0).
+            with ``--dask local --jobs --dask-workers`` (``--on pool``: the same sweep on the process pool):
+            wall time, disk use of the results folder, and every ``--interval`` s the resident memory of the
+            client (the CLI process) and of its worker processes, written to ``--dask-log`` (CSV) and
+            summarised: memory at 10 %, 50 % and 95 % of the runs stored, the maximum (the end includes the
+            summary the CLI writes) and the slope [MB per 1000 runs] between 10 % and 95 % (flat: near 0).
 The CLI parts pass every argument after ``--`` on to ``lanebench run`` (e.g. a trace-storage option); the
 in-process mix part does not. The load average is printed at the start and end of each part: on a shared
 machine CPU shares are split between sessions (an efficiency measured under load says little), so quote it.
@@ -66,8 +67,10 @@ def children_cpu() -> float:
 def lanebench_run(suite: str, out: Path, args: list[str], extra: list[str]) -> tuple[float, float]:
     """``lanebench run SUITE --out OUT ARGS EXTRA`` in a child process: (wall [s], CPU [s] with its workers)."""
     c0, t0 = children_cpu(), time.perf_counter()
-    subprocess.run([sys.executable, "-m", "lanebench", "run", suite, "--out", str(out), *args, *extra], check=True,
-                   stdout=subprocess.DEVNULL)
+    done = subprocess.run([sys.executable, "-m", "lanebench", "run", suite, "--out", str(out), *args, *extra],
+                          capture_output=True, text=True)
+    if done.returncode:
+        sys.exit(f"bench_sweep: lanebench run {suite} failed (exit {done.returncode}):\n{done.stderr}")
     return time.perf_counter() - t0, children_cpu() - c0
 
 
@@ -177,7 +180,8 @@ def part_dask(tmp: Path, args, extra: list[str]) -> None:
     suite = variant(tmp, draws, horizon=args.dask_horizon)
     n = 2 * rows * draws
     out = args.keep or tmp / "dask"
-    cmd = [sys.executable, "-m", "lanebench", "run", str(suite), "--out", str(out), "--dask", "local",
+    where = ["--dask", "local"] if args.on == "dask" else []
+    cmd = [sys.executable, "-m", "lanebench", "run", str(suite), "--out", str(out), *where,
            "--jobs", str(args.dask_workers), "--fresh", "--allow-large", *extra]
     start = load()
     samples, stop = [], threading.Event()
@@ -191,21 +195,21 @@ def part_dask(tmp: Path, args, extra: list[str]) -> None:
     watcher.join()
     if proc.returncode:
         sys.exit(f"bench_sweep: the dask sweep failed (exit {proc.returncode}):\n{err}")
-    log = args.dask_log or tmp / "dask_memory.csv"
+    log = args.dask_log
     with open(log, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["elapsed_s", "runs_stored", "client_rss_mb", "workers_rss_mb", "processes", "load1"])
         w.writerows([f"{v:.3f}" if isinstance(v, float) else v for v in s] for s in samples)
     disk = disk_mb(out)
     print(f"## dask: {n} runs (robustness.toml, {rows} rows x 2 references x {draws} draws, horizon "
-          f"{args.dask_horizon:g} s{', ' + ' '.join(extra) if extra else ''}), --dask local, {args.dask_workers} "
-          f"workers; load {start} at the start, {load()} at the end")
+          f"{args.dask_horizon:g} s{', ' + ' '.join(extra) if extra else ''}), {' '.join(where) or 'process pool'}, "
+          f"{args.dask_workers} workers; load {start} at the start, {load()} at the end")
     print(f"wall {wall:.0f} s ({n / wall:.1f} runs/s); disk {disk:.0f} MB ({disk / n * 1000:.0f} MB per 1000 runs); "
           f"{len(samples)} memory samples every {args.interval:g} s in {log}")
-    print("| memory [MB] | at 10 % | at 50 % | at 100 % | max | slope 10-95 % [MB / 1000 runs] |")
+    print("| memory [MB] | at 10 % | at 50 % | at 95 % | max | slope 10-95 % [MB / 1000 runs] |")
     print("|---|---|---|---|---|---|")
     for name, col in (("client (the CLI process)", 2), ("workers (sum)", 3)):
-        marks = [at_fraction(samples, n, f) for f in (0.1, 0.5, 1.0)]
+        marks = [at_fraction(samples, n, f) for f in (0.1, 0.5, 0.95)]
         cells = " | ".join(f"{m[col]:.0f}" if m else "-" for m in marks)
         top = max((s[col] for s in samples), default=math.nan)
         print(f"| {name} | {cells} | {top:.0f} | {slope(samples, col, 0.1 * n, 0.95 * n):+.2f} |")
@@ -225,7 +229,10 @@ def main() -> None:
     ap.add_argument("--dask-horizon", type=float, default=20.0, help="horizon of each dask run [s] (default 20)")
     ap.add_argument("--dask-workers", type=int, default=2, help="LocalCluster workers (default 2)")
     ap.add_argument("--interval", type=float, default=2.0, help="memory sampling interval [s] (default 2)")
-    ap.add_argument("--dask-log", type=Path, help="CSV of the memory samples (default: a temporary file)")
+    ap.add_argument("--dask-log", type=Path, default=Path("bench_sweep_memory.csv"),
+                    help="CSV of the memory samples (default: ./bench_sweep_memory.csv)")
+    ap.add_argument("--on", choices=("dask", "pool"), default="dask",
+                    help="where the dask part's sweep runs: --dask local (default) or the process pool, to compare")
     ap.add_argument("--keep", type=Path, help="results folder of the dask sweep (default: a temporary one)")
     args = ap.parse_args(argv)
     parts = [p for p in args.parts.split(",") if p]
