@@ -20,9 +20,18 @@ def wrap(angle: float) -> float:
 
 
 def wrap_array(angles) -> np.ndarray:
-    """``wrap`` elementwise on an array of angles [rad] (the same exact remainder, bit for bit)."""
+    """``wrap`` elementwise on an array of finite angles [rad] (the same exact remainder, bit for bit).
+
+    fmod is exact; where |fmod| > pi one turn off it is exact too (Sterbenz: pi <= |r| < 2 pi), and
+    that is the IEEE remainder; the ties |fmod| = pi, whose answer depends on the quotient's parity,
+    go through ``math.remainder`` itself."""
     a = np.asarray(angles, dtype=float)
-    return np.fromiter(map(math.remainder, a.ravel().tolist(), [TAU] * a.size), float, a.size).reshape(a.shape)
+    r = np.fmod(a, TAU)
+    out = np.where(np.abs(r) > math.pi, r - np.copysign(TAU, r), r)
+    tie = np.abs(r) == math.pi
+    if tie.any():
+        out[tie] = [math.remainder(x, TAU) for x in a[tie].tolist()]
+    return out
 
 
 def nearest_turn(angle, near):

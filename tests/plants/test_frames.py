@@ -20,6 +20,18 @@ def test_wrap_lands_in_minus_pi_pi_and_removes_whole_turns():
     assert wrap_array(np.zeros((2, 3))).shape == (2, 3)
 
 
+def test_wrap_array_is_math_remainder_bit_for_bit_on_ties_signed_zeros_and_large_angles():
+    rng = np.random.default_rng(3)
+    ties = rng.integers(-60, 60, 500) * math.pi  # |fmod| = pi for odd multiples: the parity cases
+    edges = [0.0, -0.0, math.pi, -math.pi, TAU, -TAU, 3 * math.pi, -5 * math.pi, np.nextafter(math.pi, 4.0),
+             np.nextafter(-math.pi, -4.0), 1e300, -1e300, 123456.789, 1e-300]
+    a = np.concatenate([rng.uniform(-1e3, 1e3, 5000), rng.normal(0.0, 1e-3, 500), ties, edges]).reshape(-1, 2)
+    w = wrap_array(a)
+    expected = np.array([math.remainder(x, TAU) for x in a.ravel().tolist()]).reshape(a.shape)
+    assert w.shape == a.shape
+    assert w.tobytes() == expected.tobytes()  # same bits, signs of zero included
+
+
 def test_nearest_turn_puts_an_angle_within_pi_of_another_for_floats_and_arrays():
     for angle, near in ((0.1, 4 * math.pi), (3.0, -3.0), (-7.0, 0.0)):
         moved = angle + nearest_turn(angle, near)
