@@ -129,7 +129,7 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 if type(u) is tuple and len(u) == 2 and type(u[0]) is float and type(u[1]) is float:
                     v, w = u  # the built-ins' return type: no conversion or check needed
                 elif _two_reals(u):
-                    v, w = float(u[0]), float(u[1])
+                    u = v, w = float(u[0]), float(u[1])
                 else:
                     status, message = "error", (f"controller {getattr(controller, 'name', '') or type(controller).__name__}"
                                                 f": update() returned {u!r} at t = {t:.6g} s (step {k}); "
@@ -139,15 +139,15 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                     status, message = "diverged", f"non-finite input u = ({v}, {w}) at t = {t:.6g} s (step {k})"
                     break
                 upd_k.append(k)
-                upd_u.append((v, w))
+                upd_u.append(u)  # u is now the tuple (v, w) of floats
                 lag = latency if latency is not None else math.ceil(upd_dt[-1] / dt)
                 if lag:
-                    pending, missed = (k + lag, (v, w)), False
+                    pending, missed = (k + lag, u), False
                 else:
                     if app_k is not upd_k:  # without latency they are the same lists
                         app_k.append(k)
-                        app_u.append((v, w))
-                    held = (v, w)
+                        app_u.append(u)
+                    held = u
                     vc = v_lo if v < v_lo else v_hi if v > v_hi else v
                     wc = w_lo if w < w_lo else w_hi if w > w_hi else w
             if disturbance is not None:
