@@ -83,8 +83,8 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
              * np.array(scenario.noise_std)).tolist() if noisy else None
     step = scenario.model.step
 
-    x, y, th = scenario.x0
-    states = [(x, y, th)]
+    x, y, th = state = scenario.x0  # a tuple of floats (Scenario), as the plant's step returns
+    states = [state]
     upd_k, upd_u, upd_dt = [], [], []
     latency = scenario.latency_steps  # None: measured per update
     app_k, app_u = (upd_k, upd_u) if latency == 0 else ([], [])  # when each input starts to act
@@ -103,7 +103,7 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 n = noise[k]
                 meas = (x + n[0], y + n[1], th + n[2])
             else:
-                meas = (x, y, th)
+                meas = state
             if pending is not None and k >= pending[0]:
                 held = v, w = pending[1]
                 app_k.append(k)
@@ -157,8 +157,8 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                 pv, pw = boxed[k - delay] if k >= delay else (0.0, 0.0)
             else:
                 pv, pw = vc, wc
-            x, y, th = step(x, y, th, gv * pv + dv, gw * pw + dw, dt)
-            states.append((x, y, th))
+            x, y, th = state = step(x, y, th, gv * pv + dv, gw * pw + dw, dt)
+            states.append(state)
             if advance is not None:
                 advance(t, meas, (vc, wc), dt)
         else:
