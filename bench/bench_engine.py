@@ -103,7 +103,8 @@ def main() -> None:
         "simulate, constant controller, update every step": lambda: simulate(Constant(), scenario),
         "a whole run: from_spec + simulate (every step) + metrics": whole_run,
         "simulate, lqr at 1 kHz, gain schedule solved (a process's first run)": lqr_cold,
-        "simulate, lqr at 1 kHz, gain schedule cached (later runs)": lambda: simulate(controllers.make("lqr"), scenario),
+        "simulate, lqr at 1 kHz, gain schedule cached (later runs)":
+            lambda: simulate(controllers.make("lqr"), scenario),
     }
     for fn in rows.values():  # warm-up: imports, caches
         fn()

@@ -98,7 +98,8 @@ def part_mix(tmp: Path, draws: int) -> None:
         run = statistics.mean(t[0] for t in timed)
         store = statistics.mean(t[1] for t in timed)
         bad = sum(t[2] != "ok" for t in timed)
-        print(f"| {row}{f' ({bad} not ok)' if bad else ''} | {len(timed)} | {run:.3f} | {store:.3f} | {run + store:.3f} |")
+        name = f"{row} ({bad} not ok)" if bad else row
+        print(f"| {name} | {len(timed)} | {run:.3f} | {store:.3f} | {run + store:.3f} |")
 
     def mean(ids):
         return statistics.mean(t[0] + t[1] for i in ids for t in rows[i])

@@ -225,5 +225,5 @@ def _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls
         if status == "ok":
             status, message = "error", "diagnostics() failed:\n" + traceback.format_exc()
     return Trace(t=t, x=X, x_ref=scenario.reference.states(t), u=u, u_cmd=u_cmd, updated=updated,
-                 update_time=np.fromiter(upd_dt, float, len(upd_dt)), due_time=due_time, due_calls=due_calls, applied=applied,
-                 deadline_misses=misses, status=status, message=message, diagnostics=diagnostics)
+                 update_time=np.fromiter(upd_dt, float, len(upd_dt)), due_time=due_time, due_calls=due_calls,
+                 applied=applied, deadline_misses=misses, status=status, message=message, diagnostics=diagnostics)
