@@ -32,6 +32,7 @@ _BUILTINS = {
     "nmpc": "lanebench.controllers.nmpc:NMPC",
     "et_adp": "lanebench.controllers.et_adp:EtADP",
     "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
+    "iosystem": "lanebench.controllers.iosystem:IOSystem",
 }
 _REGISTERED: dict[str, type] = {}
 _OVERRIDES: set[str] = set()  # names registered with override=True

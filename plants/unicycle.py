@@ -69,6 +69,15 @@ class Unicycle:
         """Right-hand side in python-control's ``updfcn(t, x, u, params)`` signature."""
         return np.array([u[0] * math.cos(x[2]), u[0] * math.sin(x[2]), u[1]])
 
+    @classmethod
+    def iosystem(cls, name: str = "unicycle"):
+        """The plant as a ``control.NonlinearIOSystem``: inputs (v [m/s], w [rad/s]), states and outputs
+        (x [m], y [m], theta [rad]), updfcn ``dynamics``. python-control is imported here, not with the plant."""
+        import control
+
+        labels = ("x", "y", "theta")
+        return control.nlsys(cls.dynamics, None, inputs=("v", "w"), states=labels, outputs=labels, name=name)
+
     @staticmethod
     def step(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
         """One RK4 step of length dt [s] with (v, w) held (zero-order hold); scalar floats in and out."""

@@ -1,0 +1,200 @@
+"""python-control adapters: the plant as a NonlinearIOSystem (against the circle arc of constant inputs) and
+the iosystem controller (the built-in LQR reproduced; dynamic states against the closed form of their ODE)."""
+
+import hashlib
+import math
+from pathlib import Path
+
+import control
+import numpy as np
+import pc_systems
+import pytest
+
+from lanebench import controllers
+from lanebench.compare import load_results, load_suite, metrics, run_suite, simulate
+from lanebench.compare.metrics import SUMMARY_METRICS, TIMING
+from lanebench.compare.provenance import fingerprint
+from lanebench.compare.tables import numeric
+from lanebench.compare.suite import SuiteError
+from lanebench.controllers import Problem
+from lanebench.controllers.iosystem import from_iosystem
+from lanebench.plants import Ellipse, Limits, Scenario, Unicycle
+from lanebench.plants.errors import ConfigError
+from lanebench.plants.frames import frame_error
+
+SCENARIO = Scenario(reference=Ellipse(), lane_half_width=0.2, x0=(1.1, 0.2, 0.0), limits=Limits.symmetric(6.04, 6.04),
+                    horizon=2.0, dt=1e-3)
+METRIC_NAMES = [m for m in SUMMARY_METRICS if m not in TIMING]
+K_FROZEN = np.reshape(pc_systems.lqr_gains(frozen=True)(0.0), (2, 3))
+
+
+def arc(t, x0, v, w):
+    """Closed form of the unicycle under constant (v, w): a circle arc of radius v / w."""
+    x, y, th = x0
+    return np.array([x + v / w * (np.sin(th + w * t) - math.sin(th)), y - v / w * (np.cos(th + w * t) - math.cos(th)),
+                     th + w * t])
+
+
+def test_plant_iosystem_follows_the_circle_arc_of_constant_inputs():
+    plant = Unicycle.iosystem()
+    assert (plant.input_labels, plant.state_labels, plant.output_labels) == (["v", "w"], ["x", "y", "theta"],
+                                                                              ["x", "y", "theta"])
+    x0, v, w = (0.3, -0.2, 0.7), 0.8, 1.3
+    t = np.linspace(0.0, 3.0, 31)
+    resp = control.input_output_response(plant, t, np.tile([[v], [w]], len(t)), x0,
+                                         solve_ivp_kwargs={"rtol": 1e-11, "atol": 1e-12})
+    np.testing.assert_allclose(resp.outputs, arc(t, x0, v, w), atol=1e-9)
+    state = x0  # the plant's own RK4 steps agree with the same arc
+    for _ in range(300):
+        state = Unicycle.step(*state, v, w, 0.01)
+    np.testing.assert_allclose(state, arc(3.0, x0, v, w)[:, None].ravel(), atol=1e-9)
+    rng = np.random.default_rng(1)
+    for x, u in zip(rng.normal(size=(5, 3)), rng.normal(size=(5, 2))):
+        np.testing.assert_allclose(plant.dynamics(0.0, x, u), [u[0] * math.cos(x[2]), u[0] * math.sin(x[2]), u[1]])
+
+
+def close(a: dict, b: dict, rel: float = 1e-9) -> list[str]:
+    """The non-timing metrics on which two runs differ by more than ``rel`` (relative, 1e-12 absolute; NaN
+    equals NaN: e.g. first_violation of a run that never left the lane)."""
+    return [m for m in a if m not in TIMING and not (a[m] == b[m] or math.isnan(a[m]) and math.isnan(b[m])
+                                                   or math.isclose(a[m], b[m], rel_tol=rel, abs_tol=1e-12))]
+
+
+def test_a_static_statespace_of_the_frozen_gain_reproduces_the_frozen_lqr():
+    builtin = simulate(controllers.make("lqr", schedule="frozen"), SCENARIO)
+    adapted = simulate(from_iosystem(control.ss([], [], [], -K_FROZEN)), SCENARIO)
+    assert builtin.status == adapted.status == "ok"
+    assert np.abs(builtin.x - adapted.x).max() < 1e-12
+    assert close(metrics(builtin, SCENARIO), metrics(adapted, SCENARIO)) == []
+
+
+SUITE = """
+name = "iosys"
+seeds = 2
+[scenario_defaults]
+horizon = 2.0
+limits = {{ v_max = 6.04, w_max = 6.04 }}
+lane_half_width = 0.2
+noise_std = [0.005, 0.005, 0.005]
+[[scenarios]]
+id = "ellipse"
+reference = {{ kind = "ellipse" }}
+x0 = [1.1, 0.2, 0.0]
+[[controllers]]
+id = "lqr"
+kind = "lqr"
+[[controllers]]
+id = "lqr_20hz"
+kind = "lqr"
+trigger = {{ kind = "periodic", rate_hz = 20 }}
+{rows}
+"""
+ROWS = """
+[[controllers]]
+id = "pc_lqr"
+kind = "iosystem"
+system = "pc_systems:scheduled_lqr"
+[[controllers]]
+id = "pc_lqr_20hz"
+kind = "iosystem"
+system = "pc_systems:scheduled_lqr"
+args = { reference = { kind = "ellipse" } }
+trigger = { kind = "periodic", rate_hz = 20 }
+[[controllers]]
+id = "pc_state_lqr"
+kind = "iosystem"
+system = "pc_systems:state_lqr"
+inputs = "state"
+feedforward = false
+"""
+
+
+def test_suite_rows_of_the_scheduled_gain_reproduce_the_lqr_rows(tmp_path):
+    """The default (scheduled) LQR as a NonlinearIOSystem whose output reads t, through a suite file:
+    fed the error with the feedforward added, or fed the raw state and reference without it."""
+    (tmp_path / "s.toml").write_text(SUITE.format(rows=ROWS))
+    run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1)
+    df = load_results(tmp_path / "out")
+    assert set(df["status"]) == {"ok"} and len(df) == 10
+    runs = {(c, s): dict(zip(METRIC_NAMES, row)) for c, s, *row in
+            zip(df["controller"], df["seed"], *(numeric(df[m]) for m in METRIC_NAMES))}
+    for row, builtin in (("pc_lqr", "lqr"), ("pc_lqr_20hz", "lqr_20hz"), ("pc_state_lqr", "lqr")):
+        for seed in (0, 1):
+            assert close(runs[builtin, seed], runs[row, seed]) == [], (row, seed)
+    assert runs["pc_lqr_20hz", 0]["updates"] == 40 and runs["pc_lqr", 0]["updates"] == 2000
+
+
+def zoh_lag(trace, tau: float, x0) -> np.ndarray:
+    """x_c at every step of x_c' = (e - x_c) / tau with e held at its value at each step's start: the exact
+    solution x_c[k+1] = a x_c[k] + (1 - a) e[k], a = exp(-dt / tau)."""
+    a = math.exp(-SCENARIO.dt / tau)
+    xc = [np.array(x0, dtype=float)]
+    for x, ref in zip(trace.x[:-1], trace.x_ref[:-1]):
+        xc.append(a * xc[-1] + (1 - a) * np.array(frame_error(x, ref)))
+    return np.array(xc)
+
+
+def test_a_first_order_lag_state_follows_its_closed_form():
+    tau, x0 = 0.05, (0.02, -0.01, 0.1)
+    ctrl = from_iosystem(pc_systems.lagged_lqr(tau), x0=x0)
+    trace = simulate(ctrl, SCENARIO)
+    assert trace.status == "ok"
+    xc = zoh_lag(trace, tau, x0)
+    assert np.abs(ctrl.x_c - xc[-1]).max() < 1e-9  # RK4's local error here is about (dt / tau)^5 / 120 = 3e-11
+    ff = SCENARIO.reference.feedforwards(trace.t[:-1])
+    np.testing.assert_allclose(trace.u_cmd, ff - xc[:-1] @ K_FROZEN.T, atol=1e-9)  # u = u_ss - K x_c at each step
+    assert ctrl.diagnostics()["final_state_norm"] == pytest.approx(np.linalg.norm(xc[-1]), abs=1e-9)
+    # the same system as a suite row: x0 from the row, the state reset at every run
+    again = controllers.make("iosystem", system="pc_systems:lagged_lqr", args={"tau": tau}, x0=list(x0))
+    assert np.array_equal(simulate(again, SCENARIO).u_cmd, trace.u_cmd)
+
+
+def test_a_discrete_system_updates_its_state_at_its_own_sample_time():
+    T, a, b = 0.01, 0.9, 0.1  # x_c[k+1] = a x_c[k] + b e_y[k], y = (0, -3 x_c - 2 e_y): a filtered steering gain
+    sys = control.ss([[a]], [[0.0, b, 0.0]], [[0.0], [-3.0]], [[0.0, 0.0, 0.0], [0.0, -2.0, 0.0]], dt=T)
+    ctrl = from_iosystem(sys)
+    assert ctrl.resolved()["trigger"] == {"kind": "periodic", "rate_hz": 100.0}
+    trace = simulate(ctrl, SCENARIO)
+    every = round(T / SCENARIO.dt)
+    steps = np.flatnonzero(trace.updated)
+    assert steps.tolist() == list(range(0, SCENARIO.steps, every))
+    xc = 0.0
+    for k in steps:
+        e_y = frame_error(trace.x[k], trace.x_ref[k])[1]
+        v_d, w_d = SCENARIO.reference.feedforward(k * SCENARIO.dt)
+        np.testing.assert_allclose(trace.u_cmd[k], (v_d, w_d - 3.0 * xc - 2.0 * e_y), atol=1e-12)
+        xc = a * xc + b * e_y
+    assert ctrl.x_c[0] == pytest.approx(xc, abs=1e-12)
+    with pytest.raises(ConfigError, match="sample time 0.0015 s is not a whole multiple of dt = 0.001 s"):
+        from_iosystem(control.ss([[a]], [[0.0, b, 0.0]], [[0.0], [-3.0]], np.zeros((2, 3)), dt=0.0015)).check(
+            Problem.from_scenario(SCENARIO))
+
+
+def test_the_system_module_is_part_of_the_code_fingerprint():
+    ctrl = controllers.make("iosystem", system="pc_systems:frozen_lqr")
+    own, system = fingerprint(ctrl)["controller"]
+    assert own["class"] == "lanebench.controllers.iosystem:IOSystem"
+    assert system["class"] == "pc_systems:frozen_lqr"
+    assert system["source_sha256"] == hashlib.sha256(Path(pc_systems.__file__).read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("row, field, reason", [
+    ('system = "pc_systems:nothing"', "system", "cannot be loaded: AttributeError"),
+    ('system = "no_such_module_xyz:f"', "system", "cannot be loaded: ModuleNotFoundError"),
+    ('system = "pc_systems"', "system", 'must be "module:name"'),
+    ('system = "pc_systems:raises"', "system", "raised RuntimeError: no controller today"),
+    ('system = "pc_systems:ELLIPSE"', "system", "is not a python-control system"),
+    ('system = "pc_systems:TWO_INPUTS"', "system", "has 2 inputs and 2 outputs"),
+    ('system = "pc_systems:TWO_INPUTS"\nargs = { k = 1 }', "args", "is a system, not a function"),
+    ('system = "pc_systems:frozen_lqr"\ninputs = "state"', "system", 'inputs = "state" needs 8 inputs'),
+    ('system = "pc_systems:lagged_lqr"\nargs = { tau = 0.1 }\nx0 = [0.0]', "x0", "must have one entry per state of the system (3)"),
+    ('system = "pc_systems:lagged_lqr"', "system", "raised TypeError"),
+    ('inputs = "error"', "system", "required"),
+])
+def test_a_bad_iosystem_row_is_one_line_naming_the_field(tmp_path, row, field, reason):
+    (tmp_path / "bad.toml").write_text(SUITE.format(rows=f'[[controllers]]\nid = "pc"\nkind = "iosystem"\n{row}\n'))
+    with pytest.raises(SuiteError) as info:
+        load_suite(str(tmp_path / "bad.toml"))
+    message = str(info.value)
+    assert "\n" not in message and str(tmp_path / "bad.toml") in message
+    assert f"controllers[2] (id \"pc\").{field}'" in message and reason in message, message
