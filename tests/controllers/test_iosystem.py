@@ -2,7 +2,11 @@
 the iosystem controller (the built-in LQR reproduced; dynamic states against the closed form of their ODE)."""
 
 import hashlib
+import json
 import math
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import control
@@ -198,3 +202,36 @@ def test_a_bad_iosystem_row_is_one_line_naming_the_field(tmp_path, row, field, r
     message = str(info.value)
     assert "\n" not in message and str(tmp_path / "bad.toml") in message
     assert f"controllers[2] (id \"pc\").{field}'" in message and reason in message, message
+
+
+README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+BLOCKS = re.findall(r"^```(?:python|toml)\n(.*?)^```", README, re.S | re.M)
+
+
+def lanebench(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "lanebench", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_readme_system_module_and_suite_run_in_a_process_pool_and_rerun_when_the_module_changes(tmp_path):
+    module = next(b for b in BLOCKS if b.startswith("# my_systems.py"))
+    suite = next(b for b in BLOCKS if b.startswith("# iosys.toml"))
+    proj, cwd = tmp_path / "proj", tmp_path / "elsewhere"
+    proj.mkdir()
+    cwd.mkdir()
+    (proj / "my_systems.py").write_text(module)
+    (proj / "iosys.toml").write_text(suite)
+    proc = lanebench("run", proj / "iosys.toml", "--out", cwd / "out", "--jobs", "2", cwd=cwd)
+    assert proc.returncode == 0, proc.stderr
+    assert "| ellipse | filtered_lqr | 1 | 0 |" in proc.stdout
+    rec = next(r for r in (json.loads(p.read_text()) for p in (cwd / "out" / "runs").glob("*.json"))
+               if r["controller_id"] == "filtered_lqr")
+    assert rec["status"] == "ok" and rec["controller"]["system"] == "my_systems:filtered_lqr"
+    assert rec["metrics"]["updates"] == 2000
+    system = rec["fingerprint"]["controller"][1]
+    assert system["class"] == "my_systems:filtered_lqr"
+    assert system["source_sha256"] == hashlib.sha256((proj / "my_systems.py").read_bytes()).hexdigest()
+    (proj / "my_systems.py").write_text(module + "\n# retuned\n")
+    proc = lanebench("run", proj / "iosys.toml", "--out", cwd / "out", "--jobs", "1", cwd=cwd)
+    assert proc.returncode == 0, proc.stderr
+    assert "rerunning 1 finished run" in proc.stderr and "source of my_systems changed" in proc.stderr, proc.stderr
