@@ -25,7 +25,6 @@ row's (sys.path, then the suite file's folder). That module's file enters each r
 from __future__ import annotations
 
 import functools
-import importlib
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -33,7 +32,7 @@ from typing import Literal
 import numpy as np
 
 from lanebench.controllers.base import Controller, Problem
-from lanebench.controllers.registry import is_path, register
+from lanebench.controllers.registry import import_object, is_path, register
 from lanebench.plants.errors import ConfigError
 from lanebench.plants.frames import frame_error
 
@@ -49,11 +48,8 @@ def load_system(system, args: dict):
         if not is_path(system):
             raise ConfigError("system", system, 'must be "module:name" naming a python-control system or a '
                               "function returning one")
-        module, _, attr = system.partition(":")
         try:
-            target = importlib.import_module(module)
-            for part in attr.split("."):
-                target = getattr(target, part)
+            target = import_object(system)
         except Exception as exc:
             raise ConfigError("system", system, f"cannot be loaded: {_first_line(exc)}") from None
         if isinstance(target, control.InputOutputSystem):

@@ -54,6 +54,15 @@ def is_path(kind: str) -> bool:
     return bool(_PATH.match(kind))
 
 
+def import_object(path: str):
+    """The object at ``"package.module:attr.sub"``: the module imported, then the attributes looked up."""
+    module, _, attr = path.partition(":")
+    obj = importlib.import_module(module)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
 @dataclass
 class Entry:
     """One registered controller: ``source`` is builtin, registered:<module>, plugin:<distribution> or path."""
@@ -68,11 +77,8 @@ class Entry:
             raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
         cls = self.target
         if isinstance(cls, str):
-            module, _, attr = cls.partition(":")
             try:
-                cls = importlib.import_module(module)
-                for part in attr.split("."):
-                    cls = getattr(cls, part)
+                cls = import_object(cls)
             except Exception as exc:
                 self.error = f"{type(exc).__name__}: {exc}"
                 raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "

@@ -77,54 +77,45 @@ name = "iosys"
 seeds = 2
 [scenario_defaults]
 horizon = 2.0
-limits = {{ v_max = 6.04, w_max = 6.04 }}
+limits = { v_max = 6.04, w_max = 6.04 }
 lane_half_width = 0.2
 noise_std = [0.005, 0.005, 0.005]
 [[scenarios]]
 id = "ellipse"
-reference = {{ kind = "ellipse" }}
+reference = { kind = "ellipse" }
 x0 = [1.1, 0.2, 0.0]
-[[controllers]]
-id = "lqr"
-kind = "lqr"
-[[controllers]]
-id = "lqr_20hz"
-kind = "lqr"
-trigger = {{ kind = "periodic", rate_hz = 20 }}
-{rows}
 """
-ROWS = """
-[[controllers]]
-id = "pc_lqr"
-kind = "iosystem"
-system = "pc_systems:scheduled_lqr"
-[[controllers]]
-id = "pc_lqr_20hz"
-kind = "iosystem"
-system = "pc_systems:scheduled_lqr"
-args = { reference = { kind = "ellipse" } }
-trigger = { kind = "periodic", rate_hz = 20 }
-[[controllers]]
-id = "pc_state_lqr"
-kind = "iosystem"
-system = "pc_systems:state_lqr"
-inputs = "state"
-feedforward = false
-"""
+RATE_20HZ = 'trigger = { kind = "periodic", rate_hz = 20 }'
+PAIRS = {  # iosystem row -> (its keys, the built-in row it reproduces, that row's keys)
+    "pc_lqr": ('system = "pc_systems:scheduled_lqr"', "lqr", ""),
+    "pc_lqr_20hz": (f'system = "pc_systems:scheduled_lqr"\nargs = {{ reference = {{ kind = "ellipse" }} }}\n{RATE_20HZ}',
+                    "lqr_20hz", RATE_20HZ),
+    "pc_state_lqr": ('system = "pc_systems:state_lqr"\ninputs = "state"\nfeedforward = false', "lqr", ""),
+}
+
+
+def row(cid: str, kind: str, keys: str = "") -> str:
+    return f'[[controllers]]\nid = "{cid}"\nkind = "{kind}"\n{keys}\n'
+
+
+def suite(*rows: str) -> str:
+    """SUITE with the built-in rows of PAIRS first, then ``rows``."""
+    builtins = {b: keys for _, b, keys in PAIRS.values()}
+    return SUITE + "".join(row(b, "lqr", keys) for b, keys in builtins.items()) + "".join(rows)
 
 
 def test_suite_rows_of_the_scheduled_gain_reproduce_the_lqr_rows(tmp_path):
     """The default (scheduled) LQR as a NonlinearIOSystem whose output reads t, through a suite file:
     fed the error with the feedforward added, or fed the raw state and reference without it."""
-    (tmp_path / "s.toml").write_text(SUITE.format(rows=ROWS))
+    (tmp_path / "s.toml").write_text(suite(*(row(cid, "iosystem", keys) for cid, (keys, _, _) in PAIRS.items())))
     run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1)
     df = load_results(tmp_path / "out")
     assert set(df["status"]) == {"ok"} and len(df) == 10
     runs = {(c, s): dict(zip(METRIC_NAMES, row)) for c, s, *row in
             zip(df["controller"], df["seed"], *(numeric(df[m]) for m in METRIC_NAMES))}
-    for row, builtin in (("pc_lqr", "lqr"), ("pc_lqr_20hz", "lqr_20hz"), ("pc_state_lqr", "lqr")):
+    for cid, (_, builtin, _) in PAIRS.items():
         for seed in (0, 1):
-            assert close(runs[builtin, seed], runs[row, seed]) == [], (row, seed)
+            assert close(runs[builtin, seed], runs[cid, seed]) == [], (cid, seed)
     assert runs["pc_lqr_20hz", 0]["updates"] == 40 and runs["pc_lqr", 0]["updates"] == 2000
 
 
@@ -182,7 +173,7 @@ def test_the_system_module_is_part_of_the_code_fingerprint():
     assert system["source_sha256"] == hashlib.sha256(Path(pc_systems.__file__).read_bytes()).hexdigest()
 
 
-@pytest.mark.parametrize("row, field, reason", [
+@pytest.mark.parametrize("keys, field, reason", [
     ('system = "pc_systems:nothing"', "system", "cannot be loaded: AttributeError"),
     ('system = "no_such_module_xyz:f"', "system", "cannot be loaded: ModuleNotFoundError"),
     ('system = "pc_systems"', "system", 'must be "module:name"'),
@@ -195,8 +186,8 @@ def test_the_system_module_is_part_of_the_code_fingerprint():
     ('system = "pc_systems:lagged_lqr"', "system", "raised TypeError"),
     ('inputs = "error"', "system", "required"),
 ])
-def test_a_bad_iosystem_row_is_one_line_naming_the_field(tmp_path, row, field, reason):
-    (tmp_path / "bad.toml").write_text(SUITE.format(rows=f'[[controllers]]\nid = "pc"\nkind = "iosystem"\n{row}\n'))
+def test_a_bad_iosystem_row_is_one_line_naming_the_field(tmp_path, keys, field, reason):
+    (tmp_path / "bad.toml").write_text(suite(row("pc", "iosystem", keys)))
     with pytest.raises(SuiteError) as info:
         load_suite(str(tmp_path / "bad.toml"))
     message = str(info.value)
