@@ -1,7 +1,7 @@
 """python-control controllers in the table: ``from_iosystem(sys)``, or a suite row ``kind = "iosystem"``.
 
 The wrapped system C (a ``control.NonlinearIOSystem`` or ``StateSpace``; a ``TransferFunction`` is
-converted with ``control.ss``) has 2 outputs y and, by ``inputs``, the signals u_c(t):
+realised as a StateSpace by ``realise``) has 2 outputs y and, by ``inputs``, the signals u_c(t):
   "error": e = (e_x [m], e_y [m], e_th [rad]) = (R(theta_d)' (p - p_d), wrap(theta - theta_d)), the
            reference-frame tracking error the built-in LQR feeds back (3 inputs);
   "state": (x [m], y [m], theta [rad], x_d [m], y_d [m], theta_d [rad], v_d [m/s], w_d [rad/s]), the
@@ -64,11 +64,23 @@ def load_system(system, args: dict):
     elif args:
         raise ConfigError("args", args, "only a system named by a \"module:name\" function takes args")
     if isinstance(system, control.TransferFunction):
-        system = control.ss(system)
+        system = realise(system)
     if not isinstance(system, control.InputOutputSystem):
         raise ConfigError("system", _label(system), "is not a python-control system (NonlinearIOSystem, "
                           "StateSpace or TransferFunction)")
     return system
+
+
+def realise(tf):
+    """A state-space realisation of a (MIMO) ``control.TransferFunction`` without slycot: one SISO
+    realisation per entry G_ij, fed input j and summed into output i (not minimal: sum of the entries' orders)."""
+    import control
+
+    blocks = control.append(*(control.ss(tf[i, j]) for i in range(tf.noutputs) for j in range(tf.ninputs)))
+    n, m = tf.noutputs, tf.ninputs
+    fan_in = np.kron(np.ones((n, 1)), np.eye(m))  # (n m) x m: input j to every entry (i, j)
+    sum_out = np.kron(np.eye(n), np.ones((1, m)))  # n x (n m): entries (i, *) summed into output i
+    return control.ss(blocks.A, blocks.B @ fan_in, sum_out @ blocks.C, sum_out @ blocks.D @ fan_in, tf.dt)
 
 
 def _label(system) -> str:

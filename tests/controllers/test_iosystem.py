@@ -21,7 +21,7 @@ from lanebench.compare.provenance import fingerprint
 from lanebench.compare.tables import numeric
 from lanebench.compare.suite import SuiteError
 from lanebench.controllers import Problem
-from lanebench.controllers.iosystem import from_iosystem
+from lanebench.controllers.iosystem import from_iosystem, realise
 from lanebench.plants import Ellipse, Limits, Scenario, Unicycle
 from lanebench.plants.errors import ConfigError
 from lanebench.plants.frames import frame_error
@@ -72,6 +72,19 @@ def test_a_static_statespace_of_the_frozen_gain_reproduces_the_frozen_lqr():
     assert close(metrics(builtin, SCENARIO), metrics(adapted, SCENARIO)) == []
 
 
+def test_a_mimo_transfer_function_is_realised_with_its_frequency_response():
+    G = control.tf([[[1.0], [0.0], [-2.0, 0.5]], [[0.3, 0.0], [4.0], [1.0]]],
+                   [[[0.1, 1.0], [1.0], [1.0, 3.0]], [[1.0, 2.0, 5.0], [0.2, 1.0], [1.0]]])
+    ss = realise(G)
+    assert (ss.ninputs, ss.noutputs, ss.nstates) == (3, 2, 5)
+    for s in (0.0, 0.7j, 2.0 + 1.0j, 30j):
+        direct = ss.C @ np.linalg.solve(s * np.eye(5) - ss.A, ss.B) + ss.D
+        np.testing.assert_allclose(direct, G(s), rtol=1e-12, atol=1e-12)
+    gains = control.tf([[[-k] for k in K_FROZEN[0]], [[-k] for k in K_FROZEN[1]]], [[[1.0]] * 3] * 2)
+    builtin = simulate(controllers.make("lqr", schedule="frozen"), SCENARIO)
+    assert np.abs(simulate(from_iosystem(gains), SCENARIO).u_cmd - builtin.u_cmd).max() < 1e-12
+
+
 SUITE = """
 name = "iosys"
 seeds = 2
@@ -111,7 +124,7 @@ def test_suite_rows_of_the_scheduled_gain_reproduce_the_lqr_rows(tmp_path):
     run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1)
     df = load_results(tmp_path / "out")
     assert set(df["status"]) == {"ok"} and len(df) == 10
-    runs = {(c, s): dict(zip(METRIC_NAMES, row)) for c, s, *row in
+    runs = {(c, s): dict(zip(METRIC_NAMES, values)) for c, s, *values in
             zip(df["controller"], df["seed"], *(numeric(df[m]) for m in METRIC_NAMES))}
     for cid, (_, builtin, _) in PAIRS.items():
         for seed in (0, 1):
