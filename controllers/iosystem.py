@@ -137,7 +137,7 @@ class IOSystem(Controller):
             raise ConfigError("system", _label(self.config.system), "is discrete with an unspecified sample "
                               "time (dt=True); give it dt = T [s]")
         ratio = self.period / problem.dt
-        if self.period and abs(ratio - round(ratio)) > 1e-9 * ratio:
+        if self.period and (round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio):
             raise ConfigError("system", _label(self.config.system), f"sample time {self.period} s is not a whole "
                               f"multiple of dt = {problem.dt} s")
 

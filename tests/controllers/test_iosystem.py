@@ -173,9 +173,10 @@ def test_a_discrete_system_updates_its_state_at_its_own_sample_time():
         np.testing.assert_allclose(trace.u_cmd[k], (v_d, w_d - 3.0 * xc - 2.0 * e_y), atol=1e-12)
         xc = a * xc + b * e_y
     assert ctrl.x_c[0] == pytest.approx(xc, abs=1e-12)
-    with pytest.raises(ConfigError, match="sample time 0.0015 s is not a whole multiple of dt = 0.001 s"):
-        from_iosystem(control.ss([[a]], [[0.0, b, 0.0]], [[0.0], [-3.0]], np.zeros((2, 3)), dt=0.0015)).check(
-            Problem.from_scenario(SCENARIO))
+    for bad in (0.0015, 0.0004):
+        with pytest.raises(ConfigError, match=f"sample time {bad} s is not a whole multiple of dt = 0.001 s"):
+            from_iosystem(control.ss([[a]], [[0.0, b, 0.0]], [[0.0], [-3.0]], np.zeros((2, 3)), dt=bad)).check(
+                Problem.from_scenario(SCENARIO))
 
 
 def test_the_system_module_is_part_of_the_code_fingerprint():
