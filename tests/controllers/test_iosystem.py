@@ -7,6 +7,7 @@ import math
 import re
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import control
@@ -155,6 +156,28 @@ def test_a_first_order_lag_state_follows_its_closed_form():
     # the same system as a suite row: x0 from the row, the state reset at every run
     again = controllers.make("iosystem", system="pc_systems:lagged_lqr", args={"tau": tau}, x0=list(x0))
     assert np.array_equal(simulate(again, SCENARIO).u_cmd, trace.u_cmd)
+
+
+def test_the_closed_loop_converges_to_python_controls_own_continuous_loop():
+    """Plant (Unicycle.iosystem), error, lagged LQR and feedforward interconnected in python-control and
+    integrated by solve_ivp: the engine's loop (input held over each step) differs from it by O(dt)."""
+    ref, tau = SCENARIO.reference, 0.05
+    lag = pc_systems.lagged_lqr(tau)
+    blocks = [Unicycle.iosystem(),
+              control.nlsys(None, lambda t, x, u, p: np.array(frame_error(u, ref.state(t))),
+                            inputs=["x", "y", "theta"], outputs=["e_x", "e_y", "e_th"], name="error"),
+              control.ss(lag.A, lag.B, lag.C, lag.D, inputs=["e_x", "e_y", "e_th"], outputs=["dv", "dw"], name="C"),
+              control.nlsys(None, lambda t, x, u, p: np.array(ref.feedforward(t)) + u, inputs=["dv", "dw"],
+                            outputs=["v", "w"], name="feedforward")]
+    loop = control.interconnect(blocks, inplist=[], outlist=["x", "y", "theta"])
+    t = np.linspace(0.0, SCENARIO.horizon, 201)
+    exact = np.asarray(control.input_output_response(loop, t, 0.0, X0=[*SCENARIO.x0, 0.0, 0.0, 0.0],
+                                          solve_ivp_kwargs={"rtol": 1e-10, "atol": 1e-12, "max_step": 1e-2}).outputs).T
+    errors = []
+    for dt in (1e-3, 5e-4):
+        trace = simulate(from_iosystem(lag), replace(SCENARIO, dt=dt))
+        errors.append(np.abs(trace.x[::round(0.01 / dt)] - exact).max())
+    assert errors[0] < 2e-3 and 1.8 < errors[0] / errors[1] < 2.2, errors  # first order in dt (8.8e-4, 4.4e-4 m)
 
 
 def test_a_discrete_system_updates_its_state_at_its_own_sample_time():
