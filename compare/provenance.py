@@ -73,13 +73,14 @@ def _distribution_of(top: str) -> str | None:
 
 
 def class_fingerprint(cls: type) -> dict:
-    """``cls`` as ``module:qualname``, its distribution and version, and the SHA-256 of its module file."""
+    """``cls`` as ``module:qualname``, its distribution and version, and the SHA-256 of its module file
+    (None when the module has no file on disk: made in code, a notebook, or a script read from stdin)."""
     module = sys.modules.get(cls.__module__)  # None for a class made without a module
     dist = _distribution_of(cls.__module__.partition(".")[0])
     path = getattr(module, "__file__", None)
     return {"class": f"{cls.__module__}:{cls.__qualname__}", "distribution": dist,
             "version": metadata.version(dist) if dist else None,
-            "source_sha256": _sha256(path) if path else None}
+            "source_sha256": _sha256(path) if path and Path(path).is_file() else None}
 
 
 def fingerprint(controller) -> dict:

@@ -207,3 +207,21 @@ def test_provenance_commit_is_lanebench_s_own_never_the_working_directory_s(repo
     info = json.loads(metadata.distribution("lanebench").read_text("direct_url.json") or "{}")
     if info.get("dir_info", {}).get("editable"):  # this checkout (the test install is editable)
         assert prov["git_commit"] == git(Path(controllers.__file__).parents[1], "rev-parse", "HEAD")
+
+
+def test_a_class_from_a_script_read_from_stdin_runs_with_no_source_hash(tmp_path):
+    """A class whose module file is not on disk (``python - < script``: ``__file__`` is '<stdin>')."""
+    script = ("from dataclasses import dataclass\n"
+              "from lanebench.compare.provenance import class_fingerprint\n"
+              "from lanebench.controllers import Controller\n"
+              "class Still(Controller):\n"
+              "    @dataclass(frozen=True)\n"
+              "    class Config:\n"
+              "        pass\n"
+              "    def update(self, t, x):\n"
+              "        return (0.0, 0.0)\n"
+              "print(class_fingerprint(Still)['source_sha256'])\n")
+    done = subprocess.run([sys.executable, "-c", "import sys; sys.modules['__main__'].__file__ = '<stdin>'\n" + script],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "None"
