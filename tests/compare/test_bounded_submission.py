@@ -52,7 +52,7 @@ def test_dask_keeps_a_bounded_window_and_runs_everything(monkeypatch, tmp_path):
     written, count = [], Counter()
     monkeypatch.setattr(runner, "run_one", lambda spec, code: ({"run_id": spec.run_id}, None))
     monkeypatch.setattr(runner, "write_run", lambda out, record, trace: written.append(record["run_id"]))
-    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None) as client:
+    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=":0") as client:
         real_submit = client.submit
 
         def submit(*args, **kwargs):
