@@ -340,15 +340,21 @@ def dask_available() -> bool:
 @contextlib.contextmanager
 def _dask_client(address: str, jobs: int | None):
     """Dask: ``address`` is ``"local"`` (a LocalCluster of ``jobs`` single-threaded worker processes)
-    or a scheduler address."""
+    or a scheduler address.
+
+    The LocalCluster's workers run without Dask's statistical profiler: it keeps up to 1000 per-second
+    profiles in each worker (their memory grows through a sweep's first 1000 s), and without a
+    dashboard nobody reads them."""
     if not dask_available():
         raise DaskMissingError(DASK_INSTALL_HINT)
+    import dask
     from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:
         if address == "local":
             stack.enter_context(_single_threaded_children())
-            with _sigint_ignored():  # inherited by the nanny and worker processes: Ctrl-C is ours to handle
+            with _sigint_ignored(), dask.config.set({"distributed.worker.profile.enabled": False}):
+                # SIGINT ignored is inherited by the nanny and worker processes: Ctrl-C is ours to handle
                 cluster = LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1,
                                        processes=True, dashboard_address=None)
             stack.enter_context(cluster)

@@ -1,5 +1,6 @@
 """The pool and Dask paths keep at most IN_FLIGHT_PER_WORKER runs per worker submitted and not yet
-collected, whatever the sweep's size (the parent's memory stays flat), and still run every spec once."""
+collected, whatever the sweep's size (the parent's memory stays flat), and still run every spec once;
+the LocalCluster's workers run without Dask's profiler (whose history grows in each worker)."""
 
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -62,3 +63,13 @@ def test_dask_keeps_a_bounded_window_and_runs_everything(monkeypatch, tmp_path):
         runner._run_dask(client, specs(), tmp_path, count.collected_one, {"c": None})
     assert sorted(written) == [s.run_id for s in specs()] and count.collected == RUNS
     assert count.peak == runner.IN_FLIGHT_PER_WORKER * 2  # two worker threads
+
+
+def test_local_cluster_workers_run_without_the_profiler():
+    pytest.importorskip("distributed")
+    import dask
+
+    with runner._dask_client("local", 1) as client:
+        flags = client.run(lambda: dask.config.get("distributed.worker.profile.enabled"))
+    assert list(flags.values()) == [False]
+    assert dask.config.get("distributed.worker.profile.enabled")  # this process's config is left as it was
