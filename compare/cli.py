@@ -12,7 +12,7 @@ import shutil
 import sys
 import tempfile
 import warnings
-from dataclasses import fields
+from dataclasses import MISSING, fields
 from pathlib import Path
 
 from lanebench import __version__
@@ -226,17 +226,20 @@ def cmd_falsify(args) -> int:
 def cmd_list(args) -> int:
     from lanebench import controllers
     from lanebench.compare.suite import shipped_suites
-    from lanebench.plants import REFERENCES
+    from lanebench.plants import reference_kinds
 
     entries = sorted(controllers.available(check=True).items())
-    width = max(len(entry.source) for _, entry in entries)
+    kinds = reference_kinds(check=True)
+    width = max(len(entry.source) for entry in [*dict(entries).values(), *kinds.values()])
     print("controllers:")
     for name, entry in entries:
         print(f"  {name:<16} {entry.source:<{width}}  {entry.status}")
     print("references:")
-    for kind, cls in REFERENCES.items():
-        params = ", ".join(f"{f.name}={f.default}" for f in fields(cls))
-        print(f"  {kind:<16} {params}")
+    for kind, entry in kinds.items():
+        params = "" if entry.error else "  " + ", ".join(
+            f"{f.name}={f.default}" if f.default is not MISSING else f"{f.name} (required)"
+            for f in sorted(fields(entry.target), key=lambda f: f.default is not MISSING))
+        print(f"  {kind:<16} {entry.source:<{width}}  {entry.status}{params}")
     print("suites:")
     for name, path in sorted(shipped_suites().items()):
         print(f"  {name:<16} {path}")

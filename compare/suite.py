@@ -264,8 +264,35 @@ def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_lar
     return work
 
 
+def _anchored(ref, folder: Path):
+    """A reference table whose relative ``file`` is made absolute against the suite file's folder."""
+    if isinstance(ref, dict) and isinstance(ref.get("file"), str) and ref["file"]:
+        return {**ref, "file": str(folder / Path(ref["file"]).expanduser())}
+    return ref
+
+
+def _anchor_files(data: dict, folder: Path) -> dict:
+    """``data`` with every reference file (rows, defaults, sweep lists) resolved against ``folder``."""
+    def row(r):
+        if not isinstance(r, dict):
+            return r
+        r = {**r, "reference": _anchored(r["reference"], folder)} if "reference" in r else dict(r)
+        sweep = r.get("sweep")
+        if isinstance(sweep, dict) and isinstance(sweep.get("reference"), list):
+            r["sweep"] = {**sweep, "reference": [_anchored(ref, folder) for ref in sweep["reference"]]}
+        return r
+
+    data = dict(data)
+    if "scenario_defaults" in data:
+        data["scenario_defaults"] = row(data["scenario_defaults"])
+    if isinstance(data.get("scenarios"), list):
+        data["scenarios"] = [row(r) for r in data["scenarios"]]
+    return data
+
+
 def _resolve(data: dict, path: Path, seeds_override: int | None, allow_large: bool = False) -> Suite:
     _check_finite("", data)
+    data = _anchor_files(data, path.resolve().parent)
     check_keys(data, SUITE_KEYS)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:

@@ -14,16 +14,13 @@ A kind ``"package.module:Class"`` names a class by its import path, without regi
 
 from __future__ import annotations
 
-import functools
-import importlib
 import re
-import sys
 import traceback
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 
 from lanebench.controllers.base import Controller, own_name
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
+from lanebench.plants.plugins import group_entry_points, import_target, is_path
 
 ENTRY_POINT_GROUP = "lanebench.controllers"
 
@@ -36,7 +33,6 @@ _BUILTINS = {
 _REGISTERED: dict[str, type] = {}
 _OVERRIDES: set[str] = set()  # names registered with override=True
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
-_PATH = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
 
 
 class PluginError(LanebenchError, ImportError):
@@ -46,11 +42,6 @@ class PluginError(LanebenchError, ImportError):
 def _path(target: str | type) -> str:
     """``module:Class`` of a class, or the target string itself."""
     return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
-
-
-def is_path(kind: str) -> bool:
-    """Whether ``kind`` is a ``package.module:Class`` import path rather than a registry name."""
-    return bool(_PATH.match(kind))
 
 
 @dataclass
@@ -67,11 +58,8 @@ class Entry:
             raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
         cls = self.target
         if isinstance(cls, str):
-            module, _, attr = cls.partition(":")
             try:
-                cls = importlib.import_module(module)
-                for part in attr.split("."):
-                    cls = getattr(cls, part)
+                cls = import_target(cls)
             except Exception as exc:
                 self.error = f"{type(exc).__name__}: {exc}"
                 raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "
@@ -100,12 +88,6 @@ class Entry:
         return "ok" if self.error is None else f"broken: {self.error}"
 
 
-@functools.lru_cache(maxsize=4)
-def _entry_points(search_path: tuple[str, ...]):
-    """The group's entry points, scanned once per sys.path (a scan costs several ms)."""
-    return entry_points(group=ENTRY_POINT_GROUP)
-
-
 def _claims() -> dict[str, list[Entry]]:
     """Every claim on every name: built-ins, then entry points, then ``@register``; one per class."""
     claims: dict[str, list[Entry]] = {}
@@ -117,7 +99,7 @@ def _claims() -> dict[str, list[Entry]]:
 
     for name, target in _BUILTINS.items():
         add(Entry(name, "builtin", target))
-    for ep in _entry_points(tuple(sys.path)):
+    for ep in group_entry_points(ENTRY_POINT_GROUP):
         dist = ep.dist.name if ep.dist is not None else "?"
         bad = None if _SNAKE.match(ep.name) else "the entry-point name must be snake_case"
         add(Entry(ep.name, f"plugin:{dist}", ep.value, bad))

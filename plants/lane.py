@@ -35,6 +35,12 @@ class Lane:
             raise ConfigError("lane_half_width", r,
                               f"must be below the path's minimum radius of curvature {rmin:.4g} m, "
                               "or the lane's edges fold over")
+        gap, sa, sb = self.reference.clearance()
+        if r >= gap:
+            (ax, ay), (bx, by) = self.reference.position(sa), self.reference.position(sb)
+            raise ConfigError("lane_half_width", r,
+                              f"must be below half the distance {2 * gap:.4g} m between two non-adjacent parts of "
+                              f"the path, at ({ax:.4g}, {ay:.4g}) and ({bx:.4g}, {by:.4g}) m, or the lane overlaps itself")
 
     def offset(self, p, t: float, mode: str = "geometric") -> float:
         """Signed offset [m] of the point p = (x, y) at time t [s] (t is used in paper mode)."""

@@ -21,7 +21,7 @@ from typing import ClassVar
 import numpy as np
 from scipy.spatial import cKDTree
 
-from lanebench.plants.errors import ConfigError, UnknownNameError, check_keys, check_number
+from lanebench.plants.errors import ConfigError, check_keys, check_number
 from lanebench.plants.frames import TAU, nearest_turn
 
 _SCALAR = math
@@ -33,6 +33,13 @@ _GRID_POINTS = 2048  # samples per period of the closest-point search grid (Newt
 _CACHED = 64  # references whose dense-grid properties are kept (every run of a sweep rebuilds its scenario)
 
 
+class _PathKind:
+    """``kind`` of a reference class that names none: its import path ``module:Class``."""
+
+    def __get__(self, obj, cls) -> str:
+        return f"{cls.__module__}:{cls.__qualname__}"
+
+
 @dataclass(frozen=True)
 class Reference(abc.ABC):
     """A feasible unicycle reference (Assumption 1) with its path geometry.
@@ -40,13 +47,27 @@ class Reference(abc.ABC):
     Subclasses are frozen dataclasses of their parameters and implement
     ``_curve(t, m) -> (x, y, x', y', x'', y'')`` once, with ``m`` the math
     namespace (scalar or numpy), and declare ``period`` [s]: the heading satisfies
-    theta_d(t + period) = theta_d(t) + 2 pi turns.
+    theta_d(t + period) = theta_d(t) + 2 pi turns (``periodic_heading``; otherwise the
+    heading is constant outside [0, period]). Parameters that are not numbers (data) need
+    their own ``_check_params`` and ``params``; ``from_params`` may accept other keys
+    (e.g. a file) that it turns into fields. A subclass without a ``kind`` is known by its
+    ``module:Class`` path.
     """
 
-    kind: ClassVar[str]
+    kind: ClassVar[str] = _PathKind()  # type: ignore[assignment]  # a str on every class
     closed: ClassVar[bool] = True  # a closed path; an open one overrides _search_grid
     positive: ClassVar[tuple[str, ...]] = ()  # parameters that must be > 0
     nonzero: ClassVar[tuple[str, ...]] = ()  # parameters that must be != 0
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "kind" not in vars(cls):  # never inherit a parent's kind: the spec must name this class
+            cls.kind = _PathKind()
+
+    @property
+    def periodic_heading(self) -> bool:
+        """Whether theta_d(t + period) = theta_d(t) + 2 pi turns for all t (else constant outside [0, period])."""
+        return True
 
     @property
     def period(self) -> float:
@@ -58,11 +79,7 @@ class Reference(abc.ABC):
         """(x, y, dx, dy, ddx, ddy) at time(s) t [m, m/s, m/s^2]."""
 
     def __post_init__(self):
-        for f in fields(self):
-            check_number(f"reference.{f.name}", getattr(self, f.name), "positive" if f.name in self.positive else "")
-        for name in self.nonzero:
-            if getattr(self, name) == 0:
-                raise ConfigError(f"reference.{name}", getattr(self, name), "must be non-zero")
+        self._check_params()
         tau = np.linspace(0.0, self.period, _TABLE_POINTS + 1)
         x, y, dx, dy, _, _ = self._curve(tau, _ARRAY)
         speed = np.hypot(dx, dy)
@@ -77,8 +94,22 @@ class Reference(abc.ABC):
         object.__setattr__(self, "_grid_tree", cKDTree(np.column_stack([gx, gy])))
         object.__setattr__(self, "_grid_t", grid_t)
 
+    def _check_params(self) -> None:
+        """ConfigError naming the first bad parameter (numbers: finite, ``positive``, ``nonzero``)."""
+        for f in fields(self):
+            check_number(f"reference.{f.name}", getattr(self, f.name), "positive" if f.name in self.positive else "")
+        for name in self.nonzero:
+            if getattr(self, name) == 0:
+                raise ConfigError(f"reference.{name}", getattr(self, name), "must be non-zero")
+
+    @classmethod
+    def from_params(cls, **params) -> "Reference":
+        """The reference of a spec's parameters (its table without ``kind``), unknown keys refused by name."""
+        check_keys(params, [f.name for f in fields(cls)], "reference.", cls.kind)
+        return cls(**params)
+
     def params(self) -> dict:
-        """The parameters that rebuild this reference with ``make_reference``."""
+        """The JSON-friendly parameters that rebuild this reference with ``make_reference``."""
         return {"kind": self.kind, **{f.name: getattr(self, f.name) for f in fields(self)}}
 
     # --- heading branch --------------------------------------------------------------
@@ -86,7 +117,7 @@ class Reference(abc.ABC):
         """theta_d on the continuous branch: raw atan2 shifted by the 2 pi multiple that the
         dense unwrapped table (one period, linear interpolation) says it must have."""
         T = self.period
-        n, phase = divmod(t, T)
+        n, phase = divmod(t, T) if self.periodic_heading else (0, min(max(t, 0.0), T))
         pos = phase / T * _TABLE_POINTS
         i = min(int(pos), _TABLE_POINTS - 1)
         tab = self._heading_table
@@ -122,7 +153,10 @@ class Reference(abc.ABC):
         t = np.asarray(t, dtype=float)
         x, y, dx, dy, _, _ = self._curve(t, _ARRAY)
         raw = np.arctan2(dy, dx)
-        n, phase = np.divmod(t, self.period)
+        if self.periodic_heading:
+            n, phase = np.divmod(t, self.period)
+        else:
+            n, phase = 0, np.clip(t, 0.0, self.period)
         guide = np.interp(phase, *self._heading_grid)
         guide = guide + TAU * self._turns * n
         return np.column_stack([x, y, raw + nearest_turn(raw, guide)])
@@ -151,6 +185,12 @@ class Reference(abc.ABC):
         _, _, dx, dy, ddx, ddy = self._curve(np.linspace(0.0, self.period, 20 * _TABLE_POINTS), _ARRAY)
         kappa = np.abs(dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
         return float(1.0 / kappa.max()) if kappa.max() > 0 else math.inf
+
+    def clearance(self) -> tuple[float, float, float]:
+        """(g [m], s_a, s_b): half the smallest distance between two non-adjacent parts of the path,
+        at c(s_a) and c(s_b); a lane of half-width >= g overlaps itself. (inf, nan, nan) when not
+        checked: the built-in curves are simple or, like the figure-eight, cross on purpose."""
+        return math.inf, math.nan, math.nan
 
     # --- closest point ---------------------------------------------------------------------
     def _search_grid(self, P: np.ndarray) -> np.ndarray:
@@ -274,6 +314,16 @@ class Sine(Reference):
     wavelength: float = 4.0
     positive: ClassVar[tuple[str, ...]] = ("speed", "wavelength")
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "kind" not in vars(cls):  # never inherit a parent's kind: the spec must name this class
+            cls.kind = _PathKind()
+
+    @property
+    def periodic_heading(self) -> bool:
+        """Whether theta_d(t + period) = theta_d(t) + 2 pi turns for all t (else constant outside [0, period])."""
+        return True
+
     @property
     def period(self) -> float:
         return self.wavelength / self.speed
@@ -288,15 +338,3 @@ class Sine(Reference):
         # The path is a graph over x: a closest point lies within one wavelength of x = p_x.
         lo, hi = P[:, 0].min() / self.speed - self.period, P[:, 0].max() / self.speed + self.period
         return np.linspace(lo, hi, int(np.ceil((hi - lo) / self.period * _GRID_POINTS)) + 1)
-
-
-REFERENCES: dict[str, type[Reference]] = {cls.kind: cls for cls in (Ellipse, Circle, FigureEight, Sine)}
-
-
-def make_reference(kind: str, **params) -> Reference:
-    """Build a reference by kind, rejecting unknown kinds and parameters by name."""
-    if kind not in REFERENCES:
-        raise UnknownNameError("reference kind", kind, list(REFERENCES))
-    cls = REFERENCES[kind]
-    check_keys(params, [f.name for f in fields(cls)], "reference.", kind)
-    return cls(**params)

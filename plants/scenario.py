@@ -9,7 +9,8 @@ import numpy as np
 
 from lanebench.plants.errors import ConfigError, check_number
 from lanebench.plants.lane import Lane
-from lanebench.plants.references import Reference, make_reference
+from lanebench.plants.reference_registry import make_reference
+from lanebench.plants.references import Reference
 from lanebench.plants.unicycle import Limits, Unicycle
 
 
