@@ -1,6 +1,6 @@
-"""Conformance kit: the checks every controller, built-in or plugin, must pass.
+"""Conformance kit: the checks every controller and every reference, built-in or plugin, must pass.
 
-``check_controller(cls)`` raises ``ConformanceError`` (an AssertionError) naming the failed
+``check_controller(cls)`` and ``check_reference(ref)`` raise ``ConformanceError`` (an AssertionError) naming the failed
 check; the test suite runs it over every registered controller, and plugin authors can
 call it in their own tests. Its closed loop is the engine itself (``compare.simulate``), so a
 controller is checked under exactly the rules it will run under; that is why the kit lives in
@@ -10,9 +10,12 @@ controller is checked under exactly the rules it will run under; that is why the
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 import re
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lanebench.compare.simulate import Trace, simulate
 from lanebench.controllers.base import Controller
@@ -22,7 +25,7 @@ from lanebench.plants.errors import ConfigError, LanebenchError
 
 
 class ConformanceError(LanebenchError, AssertionError):
-    """A controller broke the Controller contract."""
+    """A controller broke the Controller contract, or a reference the Reference contract."""
 
 
 def kit_scenario() -> Scenario:
@@ -75,3 +78,79 @@ def check_controller(cls: type, params: dict | None = None) -> None:
     diag = ctrl.diagnostics()
     if not isinstance(diag, dict) or not all(isinstance(v, (int, float)) for v in diag.values()):
         raise ConformanceError(f"{cls.name}: diagnostics() must return a dict of numbers, got {diag!r}")
+
+
+def check_reference(ref, params: dict | None = None, points: int = 200) -> None:
+    """Check a reference (an instance, or a Reference subclass built from ``params``) against the contract.
+
+    - its spec is JSON and rebuilds an equal, equally hashed reference through ``make_reference``
+      (the kind names the class: a built-in, an entry point or its ``module:Class`` path);
+    - feasibility (Assumption 1): the path's velocity points along theta_d (no sideslip), v_d > 0 and finite;
+    - the feedforward (eq. 5) matches central finite differences of the state: v_d = |p'|, w_d = theta_d';
+    - theta_d is continuous (steps no larger than the peak w_d allows), starts in (-pi, pi], and the
+      scalar and vectorised evaluations agree;
+    - a lane of half the admissible width (min_radius, clearance) builds, and ``closest`` finds, for
+      ``points`` points near the path, a foot at least as close as the nearest of a dense sampling
+      over three periods (brute force), where the offset is normal to the path.
+    """
+    from lanebench.plants import Lane, Reference, make_reference
+
+    if isinstance(ref, type):
+        if not issubclass(ref, Reference):
+            raise ConformanceError(f"{ref!r} is not a Reference subclass")
+        ref = ref.from_params(**(params or {}))
+    name = ref.kind
+    spec = ref.params()
+    try:
+        again = make_reference(**json.loads(json.dumps(spec)))
+    except (TypeError, ValueError, LanebenchError) as exc:
+        raise ConformanceError(f"{name}: its spec does not rebuild it through make_reference: {exc}") from None
+    if again != ref or hash(again) != hash(ref) or again.params() != spec:
+        raise ConformanceError(f"{name}: make_reference(**params()) rebuilt a different reference: {spec}")
+
+    T = ref.period
+    t = np.linspace(0.05 * T, 2.05 * T, 801)
+    h = 1e-6 * T
+    ahead, behind, now = ref.states(t + h), ref.states(t - h), ref.states(t)
+    vel = (ahead[:, :2] - behind[:, :2]) / (2 * h)
+    u = ref.feedforwards(t)
+    v_peak, w_peak = ref.peak_feedforward()
+    if not (np.isfinite(u).all() and np.isfinite(now).all() and u[:, 0].min() > 0):
+        raise ConformanceError(f"{name}: v_d must be positive and every value finite (Assumption 1)")
+    c, s = np.cos(now[:, 2]), np.sin(now[:, 2])
+    sideslip = np.abs(-s * vel[:, 0] + c * vel[:, 1]).max()
+    if sideslip > 1e-5 * v_peak:
+        raise ConformanceError(f"{name}: the velocity leaves the heading by {sideslip:.3g} m/s (Assumption 1)")
+    errors = {"v_d": np.abs(c * vel[:, 0] + s * vel[:, 1] - u[:, 0]).max() / v_peak,
+              "w_d": np.abs((ahead[:, 2] - behind[:, 2]) / (2 * h) - u[:, 1]).max() / max(w_peak, v_peak / T)}
+    for what, err in errors.items():
+        if err > 1e-4:
+            raise ConformanceError(f"{name}: {what} differs from the finite difference of the state by {err:.3g} "
+                                   "of its peak")
+
+    dense = np.linspace(0.0, 3 * T, 30001)
+    heading = ref.states(dense)[:, 2]
+    if np.abs(np.diff(heading)).max() > 1.5 * w_peak * (dense[1] - dense[0]) + 1e-9:
+        raise ConformanceError(f"{name}: theta_d jumps (largest step {np.abs(np.diff(heading)).max():.3g} rad)")
+    if not -math.pi < heading[0] <= math.pi:
+        raise ConformanceError(f"{name}: theta_d(0) = {heading[0]} is not in (-pi, pi]")
+    scalar = np.array([ref.state(float(x)) for x in t])
+    if np.abs(scalar - now).max() > 1e-9 * max(1.0, np.abs(now).max()):
+        raise ConformanceError(f"{name}: state() and states() disagree")
+
+    width = min(ref.min_radius(), ref.clearance()[0], 1.0)
+    Lane(ref, 0.5 * width)
+    rng = np.random.default_rng(0)
+    foot, tangent = ref.path_frames(rng.uniform(0.0, T, points))
+    offset = rng.uniform(-0.45, 0.45, points) * width
+    P = foot + offset[:, None] * np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    got = ref.closest(P)
+    c_got, t_got = ref.path_frames(got)
+    d_got = np.hypot(*(P - c_got).T)
+    samples = ref.path_frames(np.linspace(-T, 2 * T, 300_001))[0]
+    d_brute = cKDTree(samples).query(P)[0]
+    worst = (d_got - d_brute).max()
+    normal = np.abs(((P - c_got) * t_got).sum(axis=1)).max()
+    if worst > 1e-7 or normal > 1e-6:
+        raise ConformanceError(f"{name}: closest() is {worst:.3g} m farther than brute force, or its foot is not "
+                               f"normal (tangential residual {normal:.3g} m)")
