@@ -157,7 +157,7 @@ class Waypoints(Reference):
             try:
                 params["points"] = _check_points(points, params.get("closed", True) is True)
             except _PointError as exc:
-                where = f"line {lines[exc.index]}: waypoint {exc.value}" if exc.index is not None else "waypoints"
+                where = f"line {lines[exc.index]}: waypoint {exc.value}" if exc.index is not None else f"{exc.value} waypoints:"
                 raise ConfigError("reference.file", file, f"{where} {exc.reason}") from None
         return cls(**params)
 

@@ -85,4 +85,4 @@ def test_make_reference_rejects_unknown_kind_and_key():
         make_reference("circle", radius=1.0, omgea=1.0)
     with pytest.raises(ConfigError, match="r1"):
         make_reference("ellipse", r1=float("nan"))
-    assert set(REFERENCES) == {"ellipse", "circle", "figure_eight", "sine"}
+    assert set(REFERENCES) == {"ellipse", "circle", "figure_eight", "sine", "waypoints"}
