@@ -40,7 +40,7 @@ class ReferenceEntry:
         cls = self.target
         if self.error is None and not (isinstance(cls, type) and issubclass(cls, Reference)):
             self.error = f"{cls!r} is not a Reference subclass"
-        if self.error is None and self.source != "path" and "kind" not in vars(cls):
+        if self.error is None and self.source != "path" and not isinstance(vars(cls).get("kind"), str):
             cls.kind = self.kind  # an entry point names a class that names nothing itself
         if self.error is None and cls.kind != self.kind and not (self.source == "path" and _is_known(cls)):
             self.error = (f"{cls.__qualname__}.kind = {cls.kind!r} differs from the name it is loaded by, "
