@@ -28,6 +28,7 @@ from typing import ClassVar
 
 import numpy as np
 from scipy.interpolate import CubicSpline
+from scipy.spatial import cKDTree
 
 from lanebench.plants.errors import ConfigError, check_keys, check_number
 from lanebench.plants.references import _CACHED, _GRID_POINTS, Reference
@@ -36,7 +37,6 @@ _SUB = 16  # arc-length knots of Q per waypoint segment
 _GAUSS = np.polynomial.legendre.leggauss(8)
 _SAME = 1e-9  # [m] consecutive waypoints closer than this are duplicates
 _CLEARANCE_SAMPLES = 4096  # path samples of the non-adjacent-parts search (then refined locally)
-_BLOCK = 512  # rows of the pairwise-distance blocks
 
 
 class _PointError(ConfigError):
@@ -246,26 +246,35 @@ class Waypoints(Reference):
     @functools.lru_cache(maxsize=_CACHED)
     def clearance(self) -> tuple[float, float, float]:
         """Half the smallest distance between points of the track at least pi R_min apart along it
-        (R_min = ``min_radius()``; closer points are adjacent: on a curve of curvature <= 1/R_min they are
-        never closer than a circle's chord), found on ``_CLEARANCE_SAMPLES`` samples and refined locally."""
-        L = self._length
-        window = math.pi * self.min_radius()
+        (R_min = ``min_radius()``), if below R_min; else (inf, nan, nan), the curvature limiting the lane first.
+
+        With that window, min(R_min, this) is the reach of the path: points closer along it than pi R_min
+        are never closer in the plane than 2 R_min sin(arc / 2 R_min) (Schur's comparison with a circle),
+        and a double normal turns the tangent by at least pi, so it spans at least pi R_min. Pairs come from
+        ``_CLEARANCE_SAMPLES`` samples (a k-d tree, pairs closer than 2 R_min) and the best is refined locally.
+        """
+        L, r_min = self._length, self.min_radius()
+        window = math.pi * r_min
+        none = math.inf, math.nan, math.nan
         if window >= (L / 2 if self.closed else L):
-            return math.inf, math.nan, math.nan
+            return none
         s = np.linspace(0.0, L, _CLEARANCE_SAMPLES, endpoint=not self.closed)
         X = np.column_stack(self._curves(s / self.speed)[:2])
-        best = (math.inf, 0.0, 0.0)
-        for lo in range(0, len(s), _BLOCK):
-            d, sa, sb = self._nearest_apart(X[lo:lo + _BLOCK], s[lo:lo + _BLOCK], X, s, window)
-            best = min(best, (d, sa, sb))
-        if not math.isfinite(best[0]):
-            return math.inf, math.nan, math.nan
         step = s[1] - s[0]
-        a = np.linspace(best[1] - 2 * step, best[1] + 2 * step, 201)
-        b = np.linspace(best[2] - 2 * step, best[2] + 2 * step, 201)
-        A, B = (np.column_stack(self._curves(np.clip(q, 0.0, L) / self.speed)[:2]) for q in (a, b))
+        pairs = cKDTree(X).query_pairs(2 * r_min + 2 * step, output_type="ndarray")
+        sep = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]])
+        if self.closed:
+            sep = np.minimum(sep, L - sep)
+        pairs = pairs[sep >= window]
+        if not len(pairs):
+            return none
+        d = np.hypot(*(X[pairs[:, 0]] - X[pairs[:, 1]]).T)
+        i, j = pairs[np.argmin(d)]
+        a, b = (np.clip(np.linspace(s[k] - 2 * step, s[k] + 2 * step, 201), 0.0, L) for k in (i, j))
+        A, B = (np.column_stack(self._curves(q / self.speed)[:2]) for q in (a, b))
         d, sa, sb = self._nearest_apart(A, a, B, b, window)
-        d, sa, sb = min((d, sa, sb), best)
+        if d >= 2 * r_min:
+            return none
         return d / 2, sa / self.speed, sb / self.speed
 
     def _nearest_apart(self, A, sa, B, sb, window) -> tuple[float, float, float]:
