@@ -314,16 +314,6 @@ class Sine(Reference):
     wavelength: float = 4.0
     positive: ClassVar[tuple[str, ...]] = ("speed", "wavelength")
 
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        if "kind" not in vars(cls):  # never inherit a parent's kind: the spec must name this class
-            cls.kind = _PathKind()
-
-    @property
-    def periodic_heading(self) -> bool:
-        """Whether theta_d(t + period) = theta_d(t) + 2 pi turns for all t (else constant outside [0, period])."""
-        return True
-
     @property
     def period(self) -> float:
         return self.wavelength / self.speed
