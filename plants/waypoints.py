@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
 from lanebench.plants.errors import ConfigError, check_keys, check_number
@@ -115,6 +114,8 @@ def read_track(path: str) -> tuple[list[tuple[float, float]], list[int]]:
 @functools.lru_cache(maxsize=_CACHED)
 def _fit(points: tuple, closed: bool) -> tuple[np.ndarray, np.ndarray]:
     """Knots s [m] and coefficients (4, pieces, 2) of the arc-length spline Q (steps 1-3 of the module doc)."""
+    from scipy.interpolate import CubicSpline  # ~0.4 s of imports: only for a waypoint track, not at startup
+
     P = np.array(points + points[:1] if closed else points, dtype=float)
     u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(P, axis=0).T))])
     bc = "periodic" if closed else "natural"
