@@ -112,8 +112,9 @@ def read_track(path: str) -> tuple[list[tuple[float, float]], list[int]]:
 
 
 @functools.lru_cache(maxsize=_CACHED)
-def _fit(points: tuple, closed: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Knots s [m] and coefficients (4, pieces, 2) of the arc-length spline Q (steps 1-3 of the module doc)."""
+def _fit(points: tuple, closed: bool) -> tuple[np.ndarray, np.ndarray, list, list]:
+    """Knots s [m] and coefficients (4, pieces, 2) of the arc-length spline Q (steps 1-3 of the module doc),
+    and the same as Python floats for the scalar path: the knots, and per piece (x3, x2, x1, x0, y3, y2, y1, y0)."""
     from scipy.interpolate import CubicSpline  # ~0.4 s of imports: only for a waypoint track, not at startup
 
     P = np.array(points + points[:1] if closed else points, dtype=float)
@@ -128,7 +129,8 @@ def _fit(points: tuple, closed: bool) -> tuple[np.ndarray, np.ndarray]:
     Y = chord(uf)
     Y[::_SUB] = P  # the waypoints exactly (and the periodic end equal to the start)
     arc = CubicSpline(s, Y, bc_type=bc)
-    return arc.x, arc.c
+    pieces = [tuple(arc.c[:, i, 0].tolist() + arc.c[:, i, 1].tolist()) for i in range(arc.c.shape[1])]
+    return arc.x, arc.c, arc.x.tolist(), pieces
 
 
 @dataclass(frozen=True, kw_only=True)  # keywords only: ``closed`` overrides the base's class constant
@@ -149,7 +151,7 @@ class Waypoints(Reference):
     def from_params(cls, **params) -> "Waypoints":
         check_keys(params, ("file", "points", "closed", "speed"), "reference.", cls.kind)
         if ("file" in params) == ("points" in params):
-            raise ConfigError("reference.points", params.get("points"), "give either points or file (not both)")
+            raise ConfigError("reference.points", params.get("points"), "needs exactly one of points and file")
         if "file" in params:
             file = params.pop("file")
             if not isinstance(file, str) or not file:
@@ -167,15 +169,12 @@ class Waypoints(Reference):
             raise ConfigError("reference.closed", self.closed, "must be true or false")
         check_number("reference.speed", self.speed, "positive", "m/s")
         pts = _check_points(self.points, self.closed)
-        knots, coef = _fit(pts, self.closed)
         set_ = functools.partial(object.__setattr__, self)
         set_("points", pts)
         set_("speed", float(self.speed))
-        set_("_knots", knots)
-        set_("_coef", coef)
-        set_("_knot_list", knots.tolist())
-        set_("_pieces", [tuple(coef[:, i, 0].tolist() + coef[:, i, 1].tolist()) for i in range(coef.shape[1])])
-        set_("_length", float(knots[-1]))
+        for name, value in zip(("_knots", "_coef", "_knot_list", "_pieces"), _fit(pts, self.closed)):
+            set_(name, value)
+        set_("_length", self._knot_list[-1])
 
     def params(self) -> dict:
         return {"kind": self.kind, "points": [list(p) for p in self.points], "closed": self.closed,

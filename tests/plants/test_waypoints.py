@@ -132,8 +132,8 @@ BAD_INLINE = [
     ({"points": "0,0 1,0"}, "reference.points", "list"),
     ({"points": [[0, 0], [1, 0], [1, 1]], "closed": "yes"}, "reference.closed", "true or false"),
     ({"points": [[0, 0], [1, 0], [1, 1]], "speed": 0.0}, "reference.speed", "positive"),
-    ({"points": [[0, 0], [1, 0], [1, 1]], "file": "t.csv"}, "reference.points", "either points or file"),
-    ({}, "reference.points", "either points or file"),
+    ({"points": [[0, 0], [1, 0], [1, 1]], "file": "t.csv"}, "reference.points", "exactly one of points and file"),
+    ({}, "reference.points", "exactly one of points and file"),
     ({"points": [[0, 0], [1, 0], [1, 1]], "spede": 1.0}, "reference.spede", "did you mean 'speed'"),
 ]
 
