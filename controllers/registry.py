@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from lanebench.controllers.base import Controller, own_name
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
-from lanebench.plants.plugins import group_entry_points, import_target, is_path
+from lanebench.plants.plugins import group_entry_points, import_object, is_path
 
 ENTRY_POINT_GROUP = "lanebench.controllers"
 
@@ -29,6 +29,7 @@ _BUILTINS = {
     "nmpc": "lanebench.controllers.nmpc:NMPC",
     "et_adp": "lanebench.controllers.et_adp:EtADP",
     "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
+    "iosystem": "lanebench.controllers.iosystem:IOSystem",
 }
 _REGISTERED: dict[str, type] = {}
 _OVERRIDES: set[str] = set()  # names registered with override=True
@@ -59,7 +60,7 @@ class Entry:
         cls = self.target
         if isinstance(cls, str):
             try:
-                cls = import_target(cls)
+                cls = import_object(cls)
             except Exception as exc:
                 self.error = f"{type(exc).__name__}: {exc}"
                 raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "

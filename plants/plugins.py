@@ -20,9 +20,10 @@ def is_path(kind: str) -> bool:
     return bool(_PATH.match(kind))
 
 
-def import_target(target: str):
-    """The object at ``package.module:attr.attr`` (whatever the import or the lookup raises, it raises)."""
-    module, _, attr = target.partition(":")
+def import_object(path: str):
+    """The object at ``"package.module:attr.sub"``: the module imported, then the attributes looked up
+    (whatever the import or the lookup raises, it raises)."""
+    module, _, attr = path.partition(":")
     obj = importlib.import_module(module)
     for part in attr.split("."):
         obj = getattr(obj, part)

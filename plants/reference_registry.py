@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from lanebench.plants.errors import ConfigError, UnknownNameError
-from lanebench.plants.plugins import group_entry_points, import_target, is_path
+from lanebench.plants.plugins import group_entry_points, import_object, is_path
 from lanebench.plants.references import Circle, Ellipse, FigureEight, Reference, Sine
 from lanebench.plants.waypoints import Waypoints
 
@@ -34,7 +34,7 @@ class ReferenceEntry:
         """The class, or ConfigError on ``reference.kind`` saying why it cannot be this kind."""
         if self.error is None and isinstance(self.target, str):
             try:
-                self.target = import_target(self.target)
+                self.target = import_object(self.target)
             except Exception as exc:
                 self.error = f"{type(exc).__name__}: {exc}"
         cls = self.target
