@@ -63,15 +63,18 @@ def riccati(v_d: float, w_d: float, Q: np.ndarray, R: np.ndarray) -> tuple[np.nd
 
 class PhaseSchedule:
     """Rows of numbers at knots + 1 evenly spaced points of one reference period [s], read back by
-    linear interpolation in the phase t mod period (scalar code: cheap enough for every step)."""
+    linear interpolation in the phase t mod period (scalar code: cheap enough for every step), or,
+    for a reference that is not ``periodic`` (an open waypoint track), at t clipped to [0, period]."""
 
-    def __init__(self, period: float, rows):
+    def __init__(self, period: float, rows, periodic: bool = True):
         self.period = period
         self.rows = [tuple(float(v) for v in row) for row in rows]
         self.knots = len(self.rows) - 1
+        self.periodic = periodic
 
     def __call__(self, t: float) -> tuple[float, ...]:
-        pos = (t % self.period) / self.period * self.knots
+        phase = t % self.period if self.periodic else min(max(t, 0.0), self.period)
+        pos = phase / self.period * self.knots
         i = min(int(pos), self.knots - 1)
         a, b, f = self.rows[i], self.rows[i + 1], pos - i
         return tuple(ai + f * (bi - ai) for ai, bi in zip(a, b))
@@ -94,8 +97,8 @@ def _riccati_schedule(reference, Q: tuple, R: tuple, knots: int, frozen: bool) -
     if frozen:
         uss[:] = uss[:-1].mean(axis=0)
     solutions = [riccati(v_d, w_d, np.array(Q), np.array(R)) for v_d, w_d in uss]
-    return (PhaseSchedule(reference.period, [K.ravel() for K, _ in solutions]),
-            PhaseSchedule(reference.period, [P.ravel() for _, P in solutions]))
+    return (PhaseSchedule(reference.period, [K.ravel() for K, _ in solutions], reference.periodic),
+            PhaseSchedule(reference.period, [P.ravel() for _, P in solutions], reference.periodic))
 
 
 @register("lqr")

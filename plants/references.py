@@ -47,8 +47,8 @@ class Reference(abc.ABC):
     Subclasses are frozen dataclasses of their parameters and implement
     ``_curve(t, m) -> (x, y, x', y', x'', y'')`` once, with ``m`` the math
     namespace (scalar or numpy), and declare ``period`` [s]: the heading satisfies
-    theta_d(t + period) = theta_d(t) + 2 pi turns (``periodic_heading``; otherwise the
-    heading is constant outside [0, period]). Parameters that are not numbers (data) need
+    theta_d(t + period) = theta_d(t) + 2 pi turns (``periodic``; otherwise the
+    heading and feedforward are constant outside [0, period]). Parameters that are not numbers (data) need
     their own ``_check_params`` and ``params``; ``from_params`` may accept other keys
     (e.g. a file) that it turns into fields. A subclass without a ``kind`` is known by its
     ``module:Class`` path.
@@ -65,8 +65,9 @@ class Reference(abc.ABC):
             cls.kind = _PathKind()
 
     @property
-    def periodic_heading(self) -> bool:
-        """Whether theta_d(t + period) = theta_d(t) + 2 pi turns for all t (else constant outside [0, period])."""
+    def periodic(self) -> bool:
+        """Whether heading and feedforward repeat: theta_d(t + period) = theta_d(t) + 2 pi turns and
+        u_ss(t + period) = u_ss(t) for all t; otherwise both are constant outside [0, period]."""
         return True
 
     @property
@@ -117,7 +118,7 @@ class Reference(abc.ABC):
         """theta_d on the continuous branch: raw atan2 shifted by the 2 pi multiple that the
         dense unwrapped table (one period, linear interpolation) says it must have."""
         T = self.period
-        n, phase = divmod(t, T) if self.periodic_heading else (0, min(max(t, 0.0), T))
+        n, phase = divmod(t, T) if self.periodic else (0, min(max(t, 0.0), T))
         pos = phase / T * _TABLE_POINTS
         i = min(int(pos), _TABLE_POINTS - 1)
         tab = self._heading_table
@@ -153,7 +154,7 @@ class Reference(abc.ABC):
         t = np.asarray(t, dtype=float)
         x, y, dx, dy, _, _ = self._curve(t, _ARRAY)
         raw = np.arctan2(dy, dx)
-        if self.periodic_heading:
+        if self.periodic:
             n, phase = np.divmod(t, self.period)
         else:
             n, phase = 0, np.clip(t, 0.0, self.period)

@@ -191,7 +191,7 @@ class Waypoints(Reference):
         return self._length / self.speed
 
     @property
-    def periodic_heading(self) -> bool:
+    def periodic(self) -> bool:
         return self.closed
 
     def _curve(self, t, m):

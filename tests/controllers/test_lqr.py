@@ -76,3 +76,14 @@ def test_gain_schedules_are_cached_on_everything_that_defines_them():
         assert other is not a
     K2, _ = riccati_schedule(Ellipse(), 2 * I3, I2, 16)
     assert K2.rows != a[0].rows  # a different Q gives different gains, not a stale cached schedule
+
+
+def test_the_gain_schedule_of_an_open_track_holds_its_end_gains_outside_the_track():
+    from lanebench.controllers.lqr import riccati_schedule
+    from lanebench.plants import Waypoints
+
+    ref = Waypoints(points=[(0.0, 0.0), (1.0, 0.3), (2.0, 0.2), (3.0, -0.4), (4.0, 0.0)], closed=False, speed=0.5)
+    gain, _ = riccati_schedule(ref, np.eye(3), np.eye(2), 16)
+    for t in (ref.period + 5.0, -1.0):  # straight continuations: u_ss = (0.5, 0), not the other end's
+        K, _ = riccati(*ref.feedforward(t), np.eye(3), np.eye(2))
+        np.testing.assert_allclose(gain(t), K.ravel(), rtol=1e-6, atol=1e-9)
