@@ -53,12 +53,12 @@ def _check_points(raw, closed: bool) -> tuple[tuple[float, float], ...]:
         raise _PointError(None, raw, "must be a list of [x, y] pairs [m]")
     pts = []
     for i, p in enumerate(raw):
-        ok = isinstance(p, (list, tuple)) and len(p) == 2 and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
+        ok = isinstance(p, (list, tuple, np.ndarray)) and len(p) == 2 and all(
+            isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) for v in p)
         if not ok:
             raise _PointError(i, p, "must be a pair [x, y] of numbers [m]")
         if not all(math.isfinite(v) for v in p):
-            raise _PointError(i, list(p), "must be finite (no NaN or Inf)")
+            raise _PointError(i, [float(v) for v in p], "must be finite (no NaN or Inf)")
         pts.append((float(p[0]), float(p[1])))
     if closed and len(pts) > 1 and pts[-1] == pts[0]:
         pts.pop()  # a closed track written with its first point repeated at the end

@@ -88,6 +88,7 @@ def test_spec_round_trip_hashing_and_equality_follow_the_points():
     moved = circle_points(10)
     moved[3] = (moved[3][0] + 1e-3, moved[3][1])
     assert Waypoints(points=moved, speed=0.7) != ref
+    assert Waypoints(points=np.array(circle_points(10)), speed=0.7) == ref  # numpy arrays are points too
     # a closed track written with its first point repeated at the end is the same track
     assert Waypoints(points=circle_points(10) + circle_points(10)[:1], speed=0.7) == ref
 
