@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
                      "or in the suite file's folder; repeatable")
     run.add_argument("--allow-large", action="store_true", help=LARGE_HELP)
     run.add_argument("--mix", action="store_true", help="allow the results folder to hold another suite's runs")
+    run.add_argument("--traces", metavar="LEVEL", help="what to store of each run's trace: full (every step), "
+                     "decimated (every 10 ms, the worst-margin and first-violation steps, every update flag) or "
+                     "none; overrides the suite's traces key (default: decimated). Metrics are the same for all")
 
     sub.add_parser("list", help="controllers (with source and status), references and shipped suites")
 
@@ -170,14 +173,15 @@ def cmd_run(args) -> int:
         raise LanebenchError(f"--seeds: must be at least 1, got {args.seeds}")
     if args.dask is not None and not dask_available():
         raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
-    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports), allow_large=args.allow_large)
+    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports), allow_large=args.allow_large,
+                       traces=args.traces)
     select(suite.runs(), args.only)  # an unknown --only id fails before anything is written
     out = _results_folder(args.out, Path("lanebench-results") / suite.name, suite.work, args.allow_large)
     with folder_lock(out, f"lanebench run {args.suite}"):  # before invocation.json is written
         if not args.mix:
             check_mixing(out, suite.name)
         record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports,
-                          mix=args.mix)
+                          mix=args.mix, traces=args.traces)
         records = _interruptible(out, lambda bar: run_suite(
             suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
             notify=lambda line: print(f"lanebench: {line}", file=sys.stderr), mix=args.mix))

@@ -44,6 +44,8 @@ def reproduce_commands(out: Path, suite_name: str, found: list[dict] | None = No
             cmd += ["--import", module]
         if info.get("mix"):
             cmd += ["--mix"]
+        if info.get("traces"):
+            cmd += ["--traces", info["traces"]]
         if info.get("only"):
             cmd += ["--only", *info["only"]]
         line = " ".join(shlex.quote(c) for c in cmd)

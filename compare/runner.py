@@ -27,8 +27,8 @@ import lanebench
 from lanebench.compare.metrics import metrics
 from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import (finished_records, folder_lock, forget, read_runs, remove_stale_temporaries,
-                                     write_run, write_summary)
+from lanebench.compare.store import (finished_records, folder_lock, forget, less_trace, read_runs,
+                                     remove_stale_temporaries, stored_level, write_run, write_summary)
 from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_controller
 from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
@@ -41,12 +41,14 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
         workers started (default: computed here). Spawned and Dask workers import the code again, so a
         file edited meanwhile leaves a fingerprint older than the code that ran: the run is redone next
         time, never kept as current.
-    A controller that fails to build or to run is a status in the record, never an exception.
+    A controller that fails to build or to run is a status in the record, never an exception. The trace is
+    the full one (metrics are computed from it); the record's ``traces`` asks ``store.write_run`` for the
+    level ``spec.traces`` of it.
     """
     record = {"run_id": spec.run_id, "suite": spec.suite, "scenario_id": spec.scenario_id,
               "controller_id": spec.controller_id, "seed": spec.seed, "case": spec.case,
               "replicate": spec.replicate, "draw": dict(spec.draw), "scenario": spec.scenario,
-              "controller": spec.controller, "provenance": provenance()}
+              "controller": spec.controller, "traces": spec.traces, "provenance": provenance()}
     scenario = Scenario.from_spec(spec.scenario)
     record["mismatch"] = {"actuator_gain": list(scenario.actuator_gain), "input_delay": scenario.input_delay}
     trace = None
@@ -152,6 +154,14 @@ def _stale_message(stale: dict[str, str]) -> str:
             + "; ".join(f"{reason} ({count})" for reason, count in reasons.most_common()))
 
 
+def _thin_message(thin: dict[str, str], wanted: str) -> str:
+    levels = Counter(thin.values())
+    n = len(thin)
+    return (f"rerunning {n} finished run{'s' * (n != 1)} stored with less trace than traces = {wanted!r} asks for ("
+            + ", ".join(f"{level}: {count}" for level, count in levels.most_common())
+            + "); their results do not change")
+
+
 def _warn(message: str) -> None:
     warnings.warn(message, stacklevel=3)
 
@@ -168,7 +178,9 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
     fresh: delete the selected runs' earlier results first and rerun them.
     progress: called as progress(done, total) at the start and after each run.
     notify: called with one line saying how many finished runs are rerun because their code fingerprint
-        (``provenance``) differs from the current code, and why (default: ``warnings.warn``).
+        (``provenance``) differs from the current code, and why, and with one saying how many are rerun
+        because they were stored with less trace than the suite's ``traces`` level asks for (default:
+        ``warnings.warn``). A run stored with more trace than asked for is kept as it is.
     mix: allow ``out`` to hold runs of a suite with another name (refused by default: SuiteError).
     Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
     finished ones (errored and damaged runs are rerun). KeyboardInterrupt cancels the queued runs and
@@ -202,7 +214,11 @@ def _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix) -> l
              and (reason := stale_because(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
     if stale:
         (notify or _warn)(_stale_message(stale))
-    todo = [r for r in runs if r.run_id not in done or r.run_id in stale]
+    thin = {r.run_id: level for r in runs if r.run_id in done and r.run_id not in stale
+            and less_trace(level := stored_level(done[r.run_id]), r.traces)}
+    if thin:
+        (notify or _warn)(_thin_message(thin, runs[0].traces))
+    todo = [r for r in runs if r.run_id not in done or r.run_id in stale or r.run_id in thin]
     finished = Progress(progress, len(runs), len(runs) - len(todo))
     if todo:
         with executor(jobs, dask, len(todo)) as run:

@@ -2,7 +2,9 @@
 
 Layout (the result contract, documented in the README):
   DIR/runs/<run_id>.json    resolved config, metrics, status, traceback, diagnostics, provenance
-  DIR/traces/<run_id>.npz   t, x, x_ref, u, u_cmd, updated
+  DIR/traces/<run_id>.npz   the run's arrays at the level its record's ``traces`` names (``TRACE_LEVELS``):
+                            full: t, x, x_ref, u, u_cmd, updated; decimated: the same at some steps
+                            (``decimate``) with those steps and the update flags as bits; none: no file
   DIR/summary.csv           one row per run, rebuilt from runs/*.json
   DIR/invocation.json       the suite file, its SHA-256 and the options of the last ``lanebench run``
   DIR/suite.toml            a copy of that suite file
@@ -29,6 +31,7 @@ from typing import Iterable
 import numpy as np
 
 from lanebench.compare.metrics import SUMMARY_METRICS
+from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
 
 ID_COLUMNS = ("run_id", "suite", "scenario", "controller", "seed", "status")
@@ -88,6 +91,66 @@ class DamagedRunError(LanebenchError):
     """A stored trace that is missing, truncated or does not match its record's checksum."""
 
 
+class NoTraceError(LanebenchError):
+    """A run stored without a trace (``traces = "none"``, or a controller that could not be built)."""
+
+
+TRACE_LEVELS = ("full", "decimated", "none")  # from most to least stored
+DEFAULT_TRACES = "decimated"  # 9x less disk than full, every figure still drawn (README, Results)
+DECIMATE_DT = 0.01  # [s] decimated traces keep one state per DECIMATE_DT (every step when dt is larger)
+
+
+def decimation_stride(dt: float) -> int:
+    """Steps between the regular samples of a decimated trace at step dt [s]."""
+    return max(1, round(DECIMATE_DT / dt))
+
+
+def decimated_bytes(steps: int, dt: float) -> int:
+    """Upper bound [B] of a decimated trace's arrays for a run of ``steps`` steps of dt (the regular samples,
+    two extra ones, the update bits; before the NPZ's few hundred bytes of headers)."""
+    samples = steps // decimation_stride(dt) + 3
+    return samples * (8 + 8 + 24 + 24 + 16 + 16) + steps // 8 + 1
+
+
+def less_trace(stored: str, wanted: str) -> bool:
+    """Whether a run stored at level ``stored`` holds less trace than level ``wanted`` asks for."""
+    return TRACE_LEVELS.index(stored) > TRACE_LEVELS.index(wanted)
+
+
+def stored_level(record: dict) -> str:
+    """The trace level a record was stored at (records from before trace levels: full, if they have a trace)."""
+    return record.get("traces", "full" if "trace_sha256" in record else "none")
+
+
+def decimate(trace, dt: float, margins, min_margin: float, first_violation: float) -> dict[str, np.ndarray]:
+    """The arrays of a decimated trace: ``step`` (n,) the kept step indices, sorted: every
+    ``decimation_stride(dt)``-th step, the last one, the step of the smallest lane margin and the first
+    step outside the lane; ``t``, ``x``, ``x_ref`` at those steps, ``u``, ``u_cmd`` at those before the
+    last (step N has no input); ``updated_bits``: every step's update flag (``np.packbits``; N = step[-1]).
+
+    dt: the step [s]; margins(idx) -> the geometric lane margins [m] of the states at step indices idx;
+    min_margin [m], first_violation [s] (NaN: none): the run's metrics. The smallest margin is looked for
+    on the regular samples and refined between its neighbours; only if that misses ``min_margin``
+    are the margins of every step computed.
+    """
+    N = len(trace.u)
+    stride = decimation_stride(dt)
+    regular = np.arange(0, N + 1, stride)
+    i = regular[int(np.argmin(margins(regular)))]
+    window = np.arange(max(i - stride + 1, 0), min(i + stride, N + 1))
+    h = margins(window)
+    if h.min() > min_margin:  # the minimum lies between two other regular samples
+        window = np.arange(N + 1)
+        h = margins(window)
+    extra = [N, int(window[np.argmin(h)])]
+    if math.isfinite(first_violation):  # metrics take it from trace.t, so the step is exact
+        extra.append(int(np.searchsorted(trace.t, first_violation)))
+    step = np.union1d(regular, extra)
+    inputs = step[step < N]
+    return {"step": step, "t": trace.t[step], "x": trace.x[step], "x_ref": trace.x_ref[step], "u": trace.u[inputs],
+            "u_cmd": trace.u_cmd[inputs], "updated_bits": np.packbits(trace.updated)}
+
+
 class FolderBusyError(LanebenchError):
     """Another process holds the results folder's lock."""
 
@@ -133,17 +196,37 @@ def folder_lock(out: Path, what: str = "lanebench"):
         os.close(fd)
 
 
+COMPRESSED = frozenset()  # levels stored with np.savez_compressed (none: see the README's measurements)
+
+
+def trace_arrays(trace, level: str, record: dict) -> dict[str, np.ndarray]:
+    """The arrays stored for ``trace`` at ``level`` (full or decimated) from its ``record`` (scenario, metrics)."""
+    if level == "full":
+        return {"t": trace.t, "x": trace.x, "x_ref": trace.x_ref, "u": trace.u, "u_cmd": trace.u_cmd,
+                "updated": trace.updated}
+    scenario = Scenario.from_spec(record["scenario"])
+    m = record["metrics"]
+    return decimate(trace, scenario.dt, lambda idx: scenario.lane.margins(trace.x[idx]), float(m["min_margin"]),
+                    float(m["first_violation"]))
+
+
 def write_run(out: Path, record: dict, trace=None) -> None:
-    """Store one run: its trace first, then the record that marks it finished (with the trace's
-    size ``trace_bytes`` and SHA-256 ``trace_sha256``)."""
+    """Store one run: its trace at the level ``record["traces"]`` asks for (default full; none without a
+    trace) first, then the record that marks it finished, with ``traces`` the level stored and, when a
+    file was written, its size ``trace_bytes`` and SHA-256 ``trace_sha256``."""
     run_id = record["run_id"]
-    if trace is not None:
+    level = record.get("traces", "full") if trace is not None else "none"
+    if level not in TRACE_LEVELS:
+        raise LanebenchError(f"run {run_id}: traces = {level!r} is not one of {', '.join(TRACE_LEVELS)}")
+    record = {k: v for k, v in record.items() if k not in ("trace_bytes", "trace_sha256")} | {"traces": level}
+    if level == "none":
+        trace_path(out, run_id).unlink(missing_ok=True)  # an earlier run's file would have no checksum
+    else:
         buf = io.BytesIO()
-        np.savez_compressed(buf, t=trace.t, x=trace.x, x_ref=trace.x_ref, u=trace.u, u_cmd=trace.u_cmd,
-                            updated=trace.updated)
+        (np.savez_compressed if level in COMPRESSED else np.savez)(buf, **trace_arrays(trace, level, record))
         data = buf.getvalue()
         atomic_write(trace_path(out, run_id), data)
-        record = {**record, "trace_bytes": len(data), "trace_sha256": hashlib.sha256(data).hexdigest()}
+        record |= {"trace_bytes": len(data), "trace_sha256": hashlib.sha256(data).hexdigest()}
     atomic_write(run_path(out, run_id), json_bytes(record))
 
 
@@ -229,7 +312,7 @@ INVOCATIONS = "invocations.jsonl"
 
 
 def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fresh: bool, imports=(),
-                      mix: bool = False) -> None:
+                      mix: bool = False, traces: str | None = None) -> None:
     """Write DIR/invocation.json (the last invocation), DIR/suite.toml (its suite) and a copy of the suite
     under DIR/suites/<SHA-256 prefix>.toml, and append the invocation to DIR/invocations.jsonl, for the
     report (called by ``lanebench run``)."""
@@ -240,6 +323,7 @@ def record_invocation(out: Path, suite_path: str, *, seeds: int | None, only, fr
     atomic_write(out / "suites" / f"{digest[:16]}.toml", text)
     info = {"suite": str(suite_path), "suite_sha256": digest, "seeds": seeds,
             "only": list(only) if only else None, "fresh": fresh, "imports": list(imports), "mix": mix,
+            "traces": traces,
             "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     atomic_write(out / INVOCATION, json.dumps(info, indent=1).encode())
     with open(out / INVOCATIONS, "a", encoding="utf-8") as fh:  # every invocation, one JSON line each
@@ -270,10 +354,14 @@ def invocations(out: Path) -> list[dict]:
 
 
 def load_trace(out: Path, run_id: str, record: dict | None = None) -> dict[str, np.ndarray]:
-    """The arrays of one stored run (see ``write_run``), or DamagedRunError naming it when the trace is
-    missing, not an NPZ, or differs from the ``trace_sha256`` of its record (read from DIR when not given)."""
+    """The arrays of one stored run (see ``write_run``; ``sample_steps`` and ``update_flags`` read both
+    levels alike), NoTraceError when it was stored without one, or DamagedRunError naming it when the
+    trace is missing, not an NPZ, or differs from the ``trace_sha256`` of its record (read from DIR when
+    not given)."""
     path = trace_path(out, run_id)
     record = record if record is not None else read_record(out, run_id) or {}
+    if record and stored_level(record) == "none":
+        raise NoTraceError(f"run {run_id} has no trace: {no_trace_reason(record)}; {how_to_trace(out, [run_id])}")
     try:
         data = path.read_bytes()
         if "trace_sha256" in record and hashlib.sha256(data).hexdigest() != record["trace_sha256"]:
@@ -283,6 +371,36 @@ def load_trace(out: Path, run_id: str, record: dict | None = None) -> dict[str, 
     except Exception as exc:  # OSError, ValueError, zipfile.BadZipFile, EOFError ...: every way an NPZ breaks
         raise DamagedRunError(f"run {run_id}: damaged trace {path} ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
                               "rerun the suite into this folder to redo it") from None
+
+
+def no_trace_reason(record: dict) -> str:
+    """Why a run has no stored trace."""
+    if record.get("status") == "error" and not record.get("metrics"):
+        return "its controller could not be built (status error)"
+    return 'it was run with traces = "none"'
+
+
+def how_to_trace(out: Path, ids: list[str]) -> str:
+    """The command that stores traces for runs ``ids`` of DIR: a rerun of only the runs stored with less
+    trace than it asks for, with the same results (``--only`` them when they are few)."""
+    found = invocations(out)
+    record = read_record(out, ids[0]) if ids else None
+    suite = found[-1]["suite"] if found else (record or {}).get("suite", "SUITE")
+    only = f" --only {' '.join(ids)}" if len(ids) <= 5 else ""
+    return (f"to store them, run lanebench run {suite} --out {out} --traces decimated{only} (or --traces full; "
+            "it reruns only the runs with less trace, and their results do not change)")
+
+
+def sample_steps(trace: dict[str, np.ndarray]) -> np.ndarray:
+    """The step index of each stored state sample (every step of a full trace)."""
+    return trace["step"] if "step" in trace else np.arange(len(trace["t"]))
+
+
+def update_flags(trace: dict[str, np.ndarray]) -> np.ndarray:
+    """Every step's update flag (N,) bool, from a full or a decimated trace."""
+    if "updated" in trace:
+        return trace["updated"].astype(bool)
+    return np.unpackbits(trace["updated_bits"], count=int(trace["step"][-1])).astype(bool)
 
 
 def run_ids(out: Path) -> list[str]:

@@ -18,13 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from lanebench import controllers
+from lanebench.compare.store import DEFAULT_TRACES, TRACE_LEVELS, decimated_bytes
 from lanebench.controllers import PluginError, Problem
 from lanebench.controllers.registry import is_path
 from lanebench.plants import Scenario, make_reference
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError, check_keys, did_you_mean
 
 RESULT_FORMAT = 1  # bump when the meaning of a run's files changes: it is part of every run id
-SUITE_KEYS = ("name", "description", "seed", "seeds", "scenario_defaults", "scenarios", "controllers")
+SUITE_KEYS = ("name", "description", "seed", "seeds", "traces", "scenario_defaults", "scenarios", "controllers")
 SCENARIO_KEYS = ("id", "reference", "lane_half_width", "x0", "horizon", "dt", "limits", "noise_std",
                  "disturbance", "actuator_gain", "input_delay", "latency", "allow_outside_start", "sweep")
 # Sweep axes, in the fixed order in which grids are expanded and random draws are made.
@@ -51,7 +52,7 @@ PROBLEM_KEYS = ("reference", "lane_half_width", "horizon", "dt", "limits")  # wh
 MAX_RUNS = 100_000
 MAX_STEPS = 1_000_000  # per run: 1000 s at dt = 1 ms, about 90 MB of arrays in memory
 MAX_TOTAL_STEPS = 1_000_000_000
-TRACE_BYTES_PER_STEP = 89  # t, x, x_ref, u, u_cmd as float64 and updated as bool, before compression
+TRACE_BYTES_PER_STEP = 89  # full traces: t, x, x_ref, u, u_cmd as float64 and updated as bool, uncompressed
 
 
 class SuiteError(LanebenchError, ValueError):
@@ -72,6 +73,7 @@ class RunSpec:
     replicate: int = 0  # entry of the suite's seeds this run repeats the draw with
     draw: tuple = ()  # (axis, value) pairs of the sweep draw; empty without a sweep
     imports: tuple[str, ...] = ()  # modules to import before building the controller (not in the run id)
+    traces: str = DEFAULT_TRACES  # what the store keeps of its trace (store.TRACE_LEVELS; not in the run id)
 
     @property
     def run_id(self) -> str:
@@ -100,15 +102,18 @@ class WorkSize:
     runs: int
     max_steps: int  # of the longest run
     total_steps: int
+    traces: str = DEFAULT_TRACES  # the suite's trace level
+    decimated_bytes: int = 0  # upper bound of every run's decimated trace [B] (store.decimated_bytes)
 
     @property
     def trace_bytes(self) -> int:
-        """Upper bound of the traces' size on disk (they are stored compressed)."""
-        return self.total_steps * TRACE_BYTES_PER_STEP
+        """Upper bound of the traces' size on disk at the suite's trace level [B]."""
+        return {"full": self.total_steps * TRACE_BYTES_PER_STEP, "decimated": self.decimated_bytes,
+                "none": 0}[self.traces]
 
     def __str__(self) -> str:
         return (f"{self.runs} runs, up to {self.max_steps} steps per run, {self.total_steps} steps in all, "
-                f"up to {self.trace_bytes / 1e9:.3g} GB of traces")
+                f"up to {self.trace_bytes / 1e9:.3g} GB of traces ({self.traces})")
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,7 @@ class Suite:
     cases: tuple[tuple[Case, ...], ...]  # per scenario: its samples (the row once per seed, or sweep draws x seeds)
     seed: int = 0
     imports: tuple[str, ...] = ()  # user modules the controllers need (--import, kind = "module:Class")
+    traces: str = DEFAULT_TRACES  # what the store keeps of each run's trace (store.TRACE_LEVELS)
     sweeps: tuple = ()  # per scenario: its sweep table as written (None without one)
     work: WorkSize | None = None  # the number of runs and steps (``WorkSize``)
 
@@ -130,7 +136,7 @@ class Suite:
         Paired design: every controller of a scenario runs the same cases (same spec, same seed).
         """
         return [RunSpec(self.name, sid, case.spec, cid, cspec, case.seed, case.index, case.replicate, case.draw,
-                        self.imports)
+                        self.imports, self.traces)
                 for (sid, _), scases in zip(self.scenarios, self.cases) for cid, cspec in self.controllers
                 for case in scases]
 
@@ -156,8 +162,9 @@ def resolve_path(name_or_path: str) -> Path:
 
 
 def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, ...] = (),
-               allow_large: bool = False) -> Suite:
-    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1.
+               allow_large: bool = False, traces: str | None = None) -> Suite:
+    """Parse, validate and resolve a suite; ``seeds`` overrides its seeds with 0..seeds-1, ``traces``
+    its trace level (``traces`` key, default ``store.DEFAULT_TRACES``).
 
     A suite above the work-size limits (MAX_RUNS runs, MAX_STEPS steps per run, MAX_TOTAL_STEPS steps)
     is refused before it is expanded unless ``allow_large``.
@@ -184,7 +191,7 @@ def load_suite(name_or_path: str, seeds: int | None = None, imports: tuple[str, 
     except tomllib.TOMLDecodeError as exc:
         raise SuiteError(f"{path}: not valid TOML: {exc}") from None
     try:
-        suite = _resolve(data, path, seeds, allow_large)
+        suite = _resolve(data, path, seeds, allow_large, traces)
     except (ConfigError, UnknownNameError) as exc:
         raise SuiteError(f"{path}: {exc}") from None
     paths = [row["kind"].partition(":")[0] for row in data["controllers"] if is_path(row["kind"])]
@@ -213,7 +220,7 @@ def _positive(value, default: float) -> float:
     return float(value) if ok else default
 
 
-def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_large: bool) -> WorkSize:
+def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_large: bool, traces: str) -> WorkSize:
     """The suite's runs and steps from the raw file (ill-typed values are left to the full validation,
     counted as 1), or ConfigError naming the field that makes the work exceed a limit."""
     seeds_field = "--seeds" if seeds_override is not None else "seeds"
@@ -223,7 +230,7 @@ def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_lar
                  if isinstance(r, dict) and isinstance(r.get("sweep"), dict) else 1
                  for r in data["controllers"]) if isinstance(data.get("controllers"), list) else 1
     rows = [r for r in data.get("scenarios", []) if isinstance(r, dict)] if isinstance(data.get("scenarios"), list) else []
-    runs = max_steps = total = 0
+    runs = max_steps = total = decimated = 0
     biggest = (0, "", None, 0)  # (cases, field, value, steps) of the row with the most cases
     longest = (0, "", None)  # (steps, field, value) of the longest run
     for i, raw in enumerate(rows):
@@ -243,12 +250,13 @@ def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_lar
         cases = draws * n_seeds
         runs += cases * n_ctrl
         total += cases * n_ctrl * steps
+        decimated += cases * n_ctrl * decimated_bytes(steps, dt)
         if steps > longest[0]:
             longest = (steps, where + "horizon", row.get("horizon", horizon))
         if draws > biggest[0]:
             biggest = (draws, field, value, steps)
         max_steps = max(max_steps, steps)
-    work = WorkSize(runs, max_steps, total)
+    work = WorkSize(runs, max_steps, total, traces, decimated)
     if allow_large:
         return work
     override = "; pass --allow-large to run it anyway"
@@ -264,7 +272,8 @@ def _work_size(data: dict, defaults: dict, seeds_override: int | None, allow_lar
     return work
 
 
-def _resolve(data: dict, path: Path, seeds_override: int | None, allow_large: bool = False) -> Suite:
+def _resolve(data: dict, path: Path, seeds_override: int | None, allow_large: bool = False,
+             traces_override: str | None = None) -> Suite:
     _check_finite("", data)
     check_keys(data, SUITE_KEYS)
     name = data.get("name", path.stem)
@@ -276,7 +285,11 @@ def _resolve(data: dict, path: Path, seeds_override: int | None, allow_large: bo
     defaults = data.get("scenario_defaults", {})
     if not isinstance(defaults, dict):
         _fail("", "scenario_defaults", defaults, "must be a table")
-    work = _work_size(data, defaults, seeds_override, allow_large)
+    traces = data.get("traces", DEFAULT_TRACES) if traces_override is None else traces_override
+    if traces not in TRACE_LEVELS:
+        _fail("", "traces" if traces_override is None else "--traces", traces,
+              f"must be one of {', '.join(map(repr, TRACE_LEVELS))}")
+    work = _work_size(data, defaults, seeds_override, allow_large, traces)
     seeds = _seeds(data.get("seeds", 1) if seeds_override is None else seeds_override)
     suite_seed = data.get("seed", 0)
     if isinstance(suite_seed, bool) or not isinstance(suite_seed, int) or suite_seed < 0:
@@ -288,7 +301,7 @@ def _resolve(data: dict, path: Path, seeds_override: int | None, allow_large: bo
     _check_pairs(resolved, rows)
     sweeps = tuple({**defaults, **row}.get("sweep") for row in data["scenarios"])
     return Suite(name, str(path), seeds, tuple((sid, spec) for sid, (spec, _) in resolved), tuple(rows),
-                 tuple(cases for _, (_, cases) in resolved), suite_seed, sweeps=sweeps, work=work)
+                 tuple(cases for _, (_, cases) in resolved), suite_seed, traces=traces, sweeps=sweeps, work=work)
 
 
 def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ...]) -> tuple[dict, tuple]:
