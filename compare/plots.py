@@ -41,8 +41,8 @@ import pandas as pd  # noqa: E402
 
 from lanebench.compare.metrics import METRIC  # noqa: E402
 from lanebench.compare.tables import numeric  # noqa: E402
-from lanebench.compare.store import (DamagedRunError, load_trace, read_record, run_ids, run_path,  # noqa: E402
-                                     trace_path, traces_dir)
+from lanebench.compare.store import (DamagedRunError, NoTraceError, how_to_trace, load_trace, read_record,  # noqa: E402
+                                     run_ids, run_path, sample_steps, update_flags)
 from lanebench.plants import Scenario  # noqa: E402
 from lanebench.plants.errors import LanebenchError  # noqa: E402
 
@@ -118,9 +118,7 @@ def load_run(out: Path, run_id: str) -> tuple[dict, dict[str, np.ndarray]]:
     record = read_record(out, run_id)
     if record is None:
         raise DamagedRunError(f"run {run_id}: damaged run record {path} (not a UTF-8 JSON object)")
-    if not trace_path(out, run_id).is_file():
-        raise LanebenchError(f"run {run_id} has no trace in {traces_dir(out)} (status {record.get('status')})")
-    return record, load_trace(out, run_id, record)
+    return record, load_trace(out, run_id, record)  # NoTraceError for a run stored without one
 
 
 def save(fig, stem: Path, formats=FORMATS) -> list[Path]:
@@ -173,20 +171,22 @@ def _lane_axes(scenario: Scenario, t_end: float, look: Look):
     return fig, ax
 
 
-def _path(ax, scenario: Scenario, x: np.ndarray, color: str, name: str, outside_color: str, prefix: str = ""):
-    """The path x (n, 3), its start, and (when it leaves the lane) the stretches outside in
-    ``outside_color`` and the largest excursion marked; gids ``<prefix>outside``, ``<prefix>max_excursion``."""
+def _path(ax, scenario: Scenario, t: np.ndarray, x: np.ndarray, color: str, name: str, outside_color: str,
+          prefix: str = ""):
+    """The path x (n, 3) sampled at times t (n,) [s], its start, and (when it leaves the lane) the stretches
+    outside in ``outside_color`` and the largest excursion marked; gids ``<prefix>outside``,
+    ``<prefix>max_excursion``. The time outside sums the sample intervals that start outside (every step of
+    a full trace: the metric's rectangle rule)."""
     ax.plot(x[:, 0], x[:, 1], color=color, lw=1.4, label=name, gid=f"{prefix}path")
     ax.plot(x[0, 0], x[0, 1], "o", color=color, mfc="white", ms=5, label=None if prefix else "start")
     margins = scenario.lane.margins(x)
     if (margins < 0).any():
         shown = np.where(outside_mask(margins)[:, None], x[:, :2], np.nan)
-        dt = scenario.dt
         ax.plot(shown[:, 0], shown[:, 1], color=outside_color, lw=2.6, solid_capstyle="round", gid=f"{prefix}outside",
-                label=f"{prefix}outside the lane ({(margins[:-1] < 0).sum() * dt:.3g} s)")
+                label=f"{prefix}outside the lane ({np.diff(t)[margins[:-1] < 0].sum():.3g} s)")
         k = int(np.argmin(margins))
         ax.plot(x[k, 0], x[k, 1], "X", color=outside_color, mec="k", mew=0.6, ms=8, gid=f"{prefix}max_excursion",
-                label=f"{prefix}max excursion {-margins[k] * 100:.3g} cm (t = {k * dt:.3g} s)")
+                label=f"{prefix}max excursion {-margins[k] * 100:.3g} cm (t = {t[k]:.3g} s)")
 
 
 def _t_end(trace: dict, scenario: Scenario) -> float:
@@ -197,7 +197,7 @@ def trajectory_figure(record: dict, trace: dict, look: Look = Look()):
     """Fig. 2: the robot's path in the lane, the stretches outside it (geometric lane) highlighted."""
     scenario = Scenario.from_spec(record["scenario"])
     fig, ax = _lane_axes(scenario, _t_end(trace, scenario), look)
-    _path(ax, scenario, trace["x"], "C0", "robot", "C3")
+    _path(ax, scenario, trace["t"], trace["x"], "C0", "robot", "C3")
     look.title(ax, _title(record))
     fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2)  # never over the path
     return fig
@@ -212,12 +212,23 @@ def overlay_figure(out: Path, summary: pd.DataFrame, scenario_id: str, seed: int
     if rows["controller"].duplicated().any():
         raise LanebenchError(f"--overlay: scenario {scenario_id!r} seed {seed} has several runs per controller "
                              "(sweep cases); pick runs with plot --run")
-    loaded = [load_run(out, rid) for rid in rows["run_id"]]
+    loaded, missing = [], []
+    for rid in rows["run_id"]:
+        try:
+            loaded.append(load_run(out, rid))
+        except NoTraceError:
+            missing.append(rid)
+    if missing:
+        note = (f"--overlay: {len(missing)} of the {len(rows)} runs of {scenario_id!r} seed {seed} have no stored "
+                f"trace ({', '.join(rows.loc[rows['run_id'].isin(missing), 'controller'])}); {how_to_trace(out, missing)}")
+        if not loaded:
+            raise NoTraceError(note)
+        warnings.warn(note + "; the overlay shows the others", stacklevel=2)
     scenario = Scenario.from_spec(loaded[0][0]["scenario"])
     fig, ax = _lane_axes(scenario, max(_t_end(tr, scenario) for _, tr in loaded), look)
     for i, (record, trace) in enumerate(loaded):
-        _path(ax, Scenario.from_spec(record["scenario"]), trace["x"], f"C{i}", record["controller_id"], f"C{i}",
-              prefix=f"{record['controller_id']}: ")
+        _path(ax, Scenario.from_spec(record["scenario"]), trace["t"], trace["x"], f"C{i}", record["controller_id"],
+              f"C{i}", prefix=f"{record['controller_id']}: ")
     look.title(ax, f"{scenario_id} / seed {seed}")
     fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2)
     return fig
@@ -239,12 +250,14 @@ def states_figure(record: dict, trace: dict, look: Look = Look()):
 
 
 def events_figure(record: dict, trace: dict, look: Look = Look()):
-    """Fig. 4: (a) cumulative number of control updates, (b) inter-event intervals."""
-    t, updated = trace["t"], trace["updated"].astype(bool)
+    """Fig. 4: (a) cumulative number of control updates, (b) inter-event intervals (exact from the update
+    flags of every step, which full and decimated traces both keep)."""
+    updated = update_flags(trace)
     steps = len(updated)
-    t_upd = t[:steps][updated]
+    t = np.arange(steps) * float(record["scenario"]["dt"])  # the engine's step times
+    t_upd = t[updated]
     fig, (top, bottom) = plt.subplots(2, 1, figsize=look.figsize(6, 5), sharex=True)
-    top.step(t[:steps], np.cumsum(updated), where="post", color="C0", lw=1.2,
+    top.step(t, np.cumsum(updated), where="post", color="C0", lw=1.2,
              label=f"{int(updated.sum())} updates of {steps} steps")
     top.set_ylabel("cumulative updates")
     top.legend(loc="upper left")
@@ -261,10 +274,12 @@ def events_figure(record: dict, trace: dict, look: Look = Look()):
 
 
 def inputs_figure(record: dict, trace: dict, look: Look = Look()):
-    """v(t), w(t) applied (zero-order hold) against the actuator box (eq. 13); clipped steps marked."""
+    """v(t), w(t) applied (zero-order hold) against the actuator box (eq. 13); clipped steps marked (of a
+    decimated trace: the stored samples, each held until the next)."""
     lim = Scenario.from_spec(record["scenario"]).limits
     t, u, u_cmd = trace["t"], trace["u"], trace["u_cmd"]
-    steps = len(u)
+    steps = len(u)  # the samples before the last state: t[:steps]
+    of = "stored samples" if "step" in trace else "steps"
     fig, axes = plt.subplots(2, 1, figsize=look.figsize(6, 4.5), sharex=True)
     for i, (ax, label, lo, hi) in enumerate(zip(axes, ("v [m/s]", "ω [rad/s]"), (lim.v_min, lim.w_min),
                                                 (lim.v_max, lim.w_max))):
@@ -274,7 +289,7 @@ def inputs_figure(record: dict, trace: dict, look: Look = Look()):
         clipped = u_cmd[:, i] != u[:, i]
         if clipped.any():
             ax.plot(t[:steps][clipped], u[clipped, i], "|", color="C3", ms=6, gid="saturated",
-                    label=f"clipped by the box ({clipped.mean():.1%} of steps)")
+                    label=f"clipped by the box ({clipped.mean():.1%} of {of})")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize="small")
@@ -349,21 +364,28 @@ def plot_overlay(out: Path, summary: pd.DataFrame, selector: str, dest: Path | N
                     formats)
 
 
-def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
-    """(scenario, controller) -> (t (MARGIN_POINTS,), margins (runs, MARGIN_POINTS)) [s, m].
+def margin_curves(out: Path, summary: pd.DataFrame) -> tuple[dict[tuple[str, str], tuple[np.ndarray, np.ndarray]],
+                                                            list[str]]:
+    """(scenario, controller) -> (t (MARGIN_POINTS,), margins (runs, MARGIN_POINTS)) [s, m], and the ids of
+    the runs left out because they have no stored trace.
 
-    Traces are read one at a time and decimated, so memory grows with runs x MARGIN_POINTS only.
+    Traces are read one at a time and decimated, so memory grows with runs x MARGIN_POINTS only; each
+    grid time takes the last stored sample at or before it (of a full trace: its step).
     Runs that ended early are padded with NaN after their last sample.
     """
     curves: dict[tuple[str, str], tuple[np.ndarray, list]] = {}
     scenarios: dict[str, object] = {}
+    missing = []
     for row in summary[summary["status"] != "error"].itertuples(index=False):
         key = (row.scenario, row.controller)
         record = read_record(out, row.run_id)
-        if not trace_path(out, row.run_id).is_file() or record is None:
+        if record is None:
             continue
         try:
             tr = load_trace(out, row.run_id, record)
+        except NoTraceError:
+            missing.append(row.run_id)
+            continue
         except DamagedRunError as exc:  # named and left out of the curves
             warnings.warn(str(exc), stacklevel=2)
             continue
@@ -374,11 +396,12 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> dict[tuple[str, str], tup
         if key not in curves:
             curves[key] = (np.linspace(0.0, scenario.horizon, MARGIN_POINTS), [])
         grid, rows = curves[key]
-        k = np.minimum(np.round(grid / scenario.dt).astype(int), len(tr["t"]) - 1)
+        steps = np.round(grid / scenario.dt).astype(int)
+        k = np.maximum(np.searchsorted(sample_steps(tr), steps, side="right") - 1, 0)
         margin = scenario.lane.margins(tr["x"][k])
         margin[grid > tr["t"][-1] + 0.5 * scenario.dt] = np.nan
         rows.append(margin)
-    return {key: (grid, np.array(rows)) for key, (grid, rows) in curves.items()}
+    return {key: (grid, np.array(rows)) for key, (grid, rows) in curves.items()}, missing
 
 
 def clip_margin_axis(ax, lowest: dict[str, float], half_width: float) -> list[str]:
@@ -403,8 +426,15 @@ def _half_widths(out: Path, summary: pd.DataFrame) -> dict[str, float]:
 
 
 def margin_figure(out: Path, summary: pd.DataFrame, look: Look = Look()):
-    """Lateral margin over time per controller: median and 10-90 % band, one panel per scenario."""
-    curves = margin_curves(out, summary)
+    """Lateral margin over time per controller: median and 10-90 % band, one panel per scenario; runs without
+    a stored trace are left out with one warning naming them (NoTraceError when no run has one)."""
+    curves, missing = margin_curves(out, summary)
+    if missing:
+        note = (f"{len(missing)} run{'s' * (len(missing) != 1)} of {out} ha{'ve' if len(missing) != 1 else 's'} no "
+                f"stored trace ({', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}); {how_to_trace(out, missing)}")
+        if not curves:
+            raise NoTraceError(f"margin figure not drawn: {note}")
+        warnings.warn(f"margin figure: left out {note}", stacklevel=2)
     half_widths = _half_widths(out, summary)
     scenarios = list(dict.fromkeys(k[0] for k in curves))
     if not scenarios:
@@ -507,8 +537,13 @@ def place_labels(ax, points, texts) -> list:
 
 def plot_suite(out: Path, summary: pd.DataFrame, dest: Path | None = None, formats=FORMATS,
                look: Look = Look()) -> list[Path]:
-    """The suite figures (margin, pareto) into ``dest`` (default DIR/figures/)."""
+    """The suite figures (margin, pareto) into ``dest`` (default DIR/figures/); without any stored trace the
+    margin figure is left out with a warning saying which runs lack one and how to store them."""
     dest = Path(dest) if dest else Path(out) / "figures"
     with look.context():
-        return (save(margin_figure(out, summary, look), dest / "margin", formats)
-                + save(pareto_figure(summary, look), dest / "pareto", formats))
+        try:
+            paths = save(margin_figure(out, summary, look), dest / "margin", formats)
+        except NoTraceError as exc:
+            warnings.warn(str(exc), stacklevel=2)
+            paths = []
+        return paths + save(pareto_figure(summary, look), dest / "pareto", formats)

@@ -19,7 +19,7 @@ import pandas as pd
 from lanebench import __version__
 from lanebench.compare import falsify, plots, stats
 from lanebench.compare.metrics import METRIC
-from lanebench.compare.store import atomic_write, invocations, read_runs
+from lanebench.compare.store import atomic_write, how_to_trace, invocations, read_runs, stored_level
 from lanebench.compare.tables import load_summary, render
 
 
@@ -147,6 +147,10 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
                   "Pairs share the initial condition, noise and disturbance. " + stats.paired_note(pairs, baseline),
                   "", render(stats.paired_table(pairs), "md")]
     lines += ["## Figures", ""]
+    if not any(p.stem == "margin" for p in figures):
+        bare = [r["run_id"] for r in read_runs(out) if stored_level(r) == "none" and r.get("status") != "error"]
+        lines += [f"No margin figure: it is drawn from stored traces and these {len(bare)} runs were stored without "
+                  f"(`traces = \"none\"`); {how_to_trace(out, bare)}.", ""]
     for path in figures:
         if path.suffix == ".png":
             caption = FIGURE_CAPTIONS[path.stem]

@@ -59,9 +59,13 @@ def test_run_prints_the_table_and_writes_the_result_contract(finished):
     rec = json.loads((out / "runs" / f"{rows[0]['run_id']}.json").read_text())
     assert rec["status"] == "ok" and rec["controller"]["kind"] == "lqr" and rec["scenario"]["dt"] == 0.001
     assert rec["provenance"]["versions"]["numpy"] == np.__version__
+    assert rec["traces"] == "decimated"  # the default: every 10th step at dt = 1 ms, plus the worst-margin step
     with np.load(out / "traces" / f"{rows[0]['run_id']}.npz") as tr:
-        assert tr["t"].shape == (501,) and tr["x"].shape == (501, 3) and tr["x_ref"].shape == (501, 3)
-        assert tr["u"].shape == (500, 2) and tr["u_cmd"].shape == (500, 2) and tr["updated"].dtype == bool
+        n = len(tr["step"])
+        assert set(range(0, 501, 10)) <= set(tr["step"]) and n <= 52 and tr["step"][-1] == 500
+        assert tr["t"].shape == (n,) and tr["x"].shape == (n, 3) and tr["x_ref"].shape == (n, 3)
+        assert tr["u"].shape == (n - 1, 2) and tr["u_cmd"].shape == (n - 1, 2)
+        assert np.unpackbits(tr["updated_bits"], count=500).sum() == int(rows[0]["updates"])
 
 
 def test_rerun_skips_finished_runs_and_same_seed_is_bitwise_reproducible(finished, tmp_path):

@@ -10,7 +10,7 @@ import pytest
 
 from lanebench.compare import plots
 from lanebench.compare.runner import run_suite
-from lanebench.compare.store import load_trace
+from lanebench.compare.store import load_trace, update_flags
 from lanebench.compare.suite import load_suite
 from lanebench.plants import Scenario
 from lanebench.compare.tables import load_summary
@@ -57,7 +57,7 @@ def test_run_figures_written_with_labels(results):
     fig = plots.events_figure(record, trace)
     assert [a.get_ylabel() for a in fig.axes] == ["cumulative updates", "inter-event interval [s]"]
     # the cumulative-updates curve ends at the number of updates in the trace (20 Hz for 1 s: 20)
-    assert fig.axes[0].lines[0].get_ydata()[-1] == trace["updated"].sum() == 20
+    assert fig.axes[0].lines[0].get_ydata()[-1] == update_flags(trace).sum() == 20
     # the inter-event intervals are the periodic trigger's 0.05 s
     np.testing.assert_allclose(fig.axes[1].lines[0].get_ydata(), 0.05, atol=1e-9)
 
@@ -81,7 +81,9 @@ def test_suite_figures(results, tmp_path):
     ax = fig.axes[0]
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("t [s]", "lateral margin [m]")
     # the median curve of lqr at t = 0 is the initial geometric margin r_hw - |d(x0)|
-    t, m = plots.margin_curves(out, summary)[("ellipse", "lqr")]
+    curves, missing = plots.margin_curves(out, summary)
+    assert missing == []
+    t, m = curves[("ellipse", "lqr")]
     rec = json.loads((out / "runs" / f"{records[0]['run_id']}.json").read_text())
     sc = Scenario.from_spec(rec["scenario"])
     x0 = load_trace(out, records[0]["run_id"])["x"][0]
