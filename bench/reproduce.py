@@ -50,14 +50,15 @@ class Part:
     suite: str
     seeds: int | None = None  # None: the suite's own seeds
     only: tuple[str, ...] | None = None
+    traces: str | None = None  # None: the suite's trace level; full where this script reads every step
 
     def load(self):
-        return load_suite(self.suite, seeds=self.seeds)
+        return load_suite(self.suite, seeds=self.seeds, traces=self.traces)
 
 
-PLAN = (Part("paper", "paper", SEEDS, PAPER_ROWS), Part("factors", "paper-factors"),
+PLAN = (Part("paper", "paper", SEEDS, PAPER_ROWS, "full"), Part("factors", "paper-factors"),  # Figs. 2-4
         Part("robustness", "robustness", None, ET_ADP_ROBUST), Part("ablations", "paper-ablations"),
-        Part("horizon", "paper-horizon"))
+        Part("horizon", "paper-horizon", traces="full"))  # tail_rms: the last 5 s at every step
 PAPER = {  # Sec. V of the paper: updates of 20,000 periodic samples, and the lane outcome (Fig. 2)
     "et_adp": (3826, 80.9, "left the lane"),
     "et_adp_cbf": (7763, 61.2, "kept the lane"),

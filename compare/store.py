@@ -98,6 +98,7 @@ class NoTraceError(LanebenchError):
 TRACE_LEVELS = ("full", "decimated", "none")  # from most to least stored
 DEFAULT_TRACES = "decimated"  # 9x less disk than full, every figure still drawn (README, Results)
 DECIMATE_DT = 0.01  # [s] decimated traces keep one state per DECIMATE_DT (every step when dt is larger)
+WORST_SEARCH = 10  # the worst step is searched every WORST_SEARCH regular samples, then at every step near the least
 
 
 def decimation_stride(dt: float) -> int:
@@ -130,14 +131,15 @@ def decimate(trace, dt: float, margins, min_margin: float, first_violation: floa
 
     dt: the step [s]; margins(idx) -> the geometric lane margins [m] of the states at step indices idx;
     min_margin [m], first_violation [s] (NaN: none): the run's metrics. The smallest margin is looked for
-    on the regular samples and refined between its neighbours; only if that misses ``min_margin``
-    are the margins of every step computed.
+    every ``WORST_SEARCH`` regular samples, then at every step between the neighbours of the least of those;
+    only if that misses ``min_margin`` are the margins of every step computed (they cost ~15 ms at 20,000 steps).
     """
     N = len(trace.u)
     stride = decimation_stride(dt)
     regular = np.arange(0, N + 1, stride)
-    i = regular[int(np.argmin(margins(regular)))]
-    window = np.arange(max(i - stride + 1, 0), min(i + stride, N + 1))
+    search = np.arange(0, N + 1, WORST_SEARCH * stride)
+    i = search[int(np.argmin(margins(search)))]
+    window = np.arange(max(i - WORST_SEARCH * stride + 1, 0), min(i + WORST_SEARCH * stride, N + 1))
     h = margins(window)
     if h.min() > min_margin:  # the minimum lies between two other regular samples
         window = np.arange(N + 1)
