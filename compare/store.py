@@ -98,7 +98,7 @@ class NoTraceError(LanebenchError):
 TRACE_LEVELS = ("full", "decimated", "none")  # from most to least stored
 DEFAULT_TRACES = "decimated"  # 9x less disk than full, every figure still drawn (README, Results)
 DECIMATE_DT = 0.01  # [s] decimated traces keep one state per DECIMATE_DT (every step when dt is larger)
-WORST_SEARCH = 10  # the worst step is searched every WORST_SEARCH regular samples, then at every step near the least
+TOUCH = 1e-9  # [m] margins this close count as equal (closest points of one state computed in two batches)
 
 
 def decimation_stride(dt: float) -> int:
@@ -130,18 +130,25 @@ def decimate(trace, dt: float, margins, min_margin: float, first_violation: floa
     last (step N has no input); ``updated_bits``: every step's update flag (``np.packbits``; N = step[-1]).
 
     dt: the step [s]; margins(idx) -> the geometric lane margins [m] of the states at step indices idx;
-    min_margin [m], first_violation [s] (NaN: none): the run's metrics. The smallest margin is looked for
-    every ``WORST_SEARCH`` regular samples, then at every step between the neighbours of the least of those;
-    only if that misses ``min_margin`` are the margins of every step computed (they cost ~15 ms at 20,000 steps).
+    min_margin [m], first_violation [s] (NaN: none): the run's metrics. The smallest margin's step: the
+    margin, r_hw minus the distance to the path, changes no more than the robot moves, so it is computed
+    at the regular samples and then at every step of the blocks between them whose start margin minus
+    the farthest the robot gets from the start within the block is at most ``min_margin`` (the block
+    holding the minimum always is); if that still misses it (the closest-point search is not exactly
+    1-Lipschitz), at every step. About 4 ms for 20,000 steps (bench/bench_traces.py).
     """
     N = len(trace.u)
     stride = decimation_stride(dt)
     regular = np.arange(0, N + 1, stride)
-    search = np.arange(0, N + 1, WORST_SEARCH * stride)
-    i = search[int(np.argmin(margins(search)))]
-    window = np.arange(max(i - WORST_SEARCH * stride + 1, 0), min(i + WORST_SEARCH * stride, N + 1))
+    p = trace.x[:, :2]
+    blocks = np.concatenate([p, np.repeat(p[-1:], len(regular) * stride - (N + 1), axis=0)])
+    blocks = blocks.reshape(len(regular), stride, 2)
+    reach = np.linalg.norm(blocks - blocks[:, :1], axis=2).max(axis=1)  # [m] farthest from each block's start
+    near = regular[margins(regular) - reach <= min_margin + TOUCH]
+    window = (near[:, None] + np.arange(stride)).ravel()
+    window = window[window <= N]
     h = margins(window)
-    if h.min() > min_margin:  # the minimum lies between two other regular samples
+    if not len(h) or h.min() > min_margin + TOUCH:
         window = np.arange(N + 1)
         h = margins(window)
     extra = [N, int(window[np.argmin(h)])]

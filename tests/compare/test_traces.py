@@ -81,17 +81,20 @@ def test_a_decimated_trace_is_the_full_one_at_its_steps(folders):
 
 
 def test_the_worst_step_between_two_other_samples_is_found():
-    """A hand-built margin profile whose regular samples are smallest at step 40 while the true minimum is a
-    one-step dip at step 73: the coarse search misses it and the fallback over every step finds it."""
+    """A hand-built run moving 1 cm per step (dt = 1 ms, regular samples every 10 steps). (a) A margin
+    h = 0.5 + 0.01 |k - 73| m: the blocks from steps 70 and 80 are the only ones whose start margin minus
+    their reach (0.53 - 0.09, 0.57 - 0.09) is not above the minimum 0.5, so margins are computed at the 11
+    samples and their 20 steps only. (b) A one-step dip at 73 faster than the robot moves (not 1-Lipschitz): no block qualifies
+    and every step is searched."""
     N = 100
-    h = 1.0 - 0.01 * np.abs(np.arange(N + 1) - 40)
-    h[73] = -0.5
-    trace = type("T", (), {"t": np.arange(N + 1) * 1e-3, "x": np.zeros((N + 1, 3)), "x_ref": np.zeros((N + 1, 3)),
+    k = np.arange(N + 1)
+    trace = type("T", (), {"t": k * 1e-3, "x": np.column_stack([0.01 * k, 0 * k, 0 * k]), "x_ref": np.zeros((N + 1, 3)),
                            "u": np.zeros((N, 2)), "u_cmd": np.zeros((N, 2)), "updated": np.zeros(N, bool)})()
-    arrays = decimate(trace, 1e-3, lambda idx: h[idx], -0.5, 73e-3)
-    assert list(arrays["step"]) == sorted(set(range(0, 101, 10)) | {73})
-    arrays = decimate(trace, 1e-3, lambda idx: h[idx], -0.5, float("nan"))  # found without the first violation
-    assert 73 in arrays["step"]
+    for h, calls in ((0.5 + 0.01 * np.abs(k - 73), [11, 20]), (np.where(k == 73, 0.3, 0.5 + 0.01 * np.abs(k - 40)),
+                                                               [11, 0, 101])):
+        sizes = []
+        arrays = decimate(trace, 1e-3, lambda idx: sizes.append(len(idx)) or h[idx], h.min(), float("nan"))
+        assert list(arrays["step"]) == sorted(set(range(0, 101, 10)) | {73}) and sizes == calls
 
 
 def test_every_level_is_a_finished_run_and_a_damaged_decimated_trace_is_caught(folders, tmp_path):
