@@ -3,6 +3,7 @@ integrity at every level, and what plot and report do with each."""
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from lanebench.compare.runner import run_one, run_suite
 from lanebench.compare.store import (TRACE_LEVELS, DamagedRunError, NoTraceError, decimate, finished_records,
                                      load_trace, sample_steps, trace_path, update_flags)
 from lanebench.compare.suite import SuiteError, load_suite
-from lanebench.compare.tables import load_summary
+from lanebench.compare.tables import load_results
 from lanebench.plants import Scenario
 from suite_text import suite_toml
 
@@ -53,9 +54,9 @@ def test_results_and_run_ids_do_not_depend_on_the_trace_level(folders):
         out, records = by_level[level]
         assert [comparable(r) for r in records] == full
         assert [r["traces"] for r in records] == [level] * 4
-        summary, base = load_summary(out), load_summary(by_level["full"][0])
+        summary, base = load_results(out), load_results(by_level["full"][0])
         keep = [c for c in summary.columns if c not in TIMING]
-        assert summary[keep].equals(base[keep])
+        assert len(summary) == 4 and summary[keep].equals(base[keep])
     assert not list((by_level["none"][0] / "traces").glob("*"))
 
 
@@ -189,3 +190,14 @@ def test_without_traces_plot_and_report_say_which_runs_and_how(folders, tmp_path
     assert "margin figure not drawn: 4 runs" in captured.err and "--traces decimated" in captured.err
     assert main(["report", str(out)]) == 0
     assert "No margin figure" in (out / "report.md").read_text()
+
+
+def test_the_report_reproduces_the_trace_option(tmp_path, capsys):
+    (tmp_path / "traces.toml").write_text(SUITE)
+    out = tmp_path / "out"
+    assert main(["run", str(tmp_path / "traces.toml"), "--out", str(out), "--jobs", "1", "--only", "lqr",
+                 "--traces", "none"]) == 0
+    assert main(["report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert f"lanebench run {tmp_path / 'traces.toml'} --out {out} --traces none --only lqr" in text
+    assert re.search(rf"No margin figure.*--out {out} --traces decimated --only \w+ \w+ \(or --traces full", text)
