@@ -182,6 +182,8 @@ def run_suite(suite: Suite, out: Path, *, jobs: int | None = None, only: Iterabl
         because they were stored with less trace than the suite's ``traces`` level asks for (default:
         ``warnings.warn``). A run stored with more trace than asked for is kept as it is.
     mix: allow ``out`` to hold runs of a suite with another name (refused by default: SuiteError).
+    Traces are stored at each run's ``traces`` level (the suite's ``traces`` key or ``load_suite(traces=...)``;
+    ``store.write_run``); results do not depend on it.
     Each run is stored as it finishes; a kill loses only the runs in flight and a rerun skips the
     finished ones (errored and damaged runs are rerun). KeyboardInterrupt cancels the queued runs and
     propagates; in a process pool the runs in flight finish and are stored first, on Dask they are cancelled.

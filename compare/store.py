@@ -370,7 +370,11 @@ def load_trace(out: Path, run_id: str, record: dict | None = None) -> dict[str, 
     path = trace_path(out, run_id)
     record = record if record is not None else read_record(out, run_id) or {}
     if record and stored_level(record) == "none":
-        raise NoTraceError(f"run {run_id} has no trace: {no_trace_reason(record)}; {how_to_trace(out, [run_id])}")
+        if record.get("status") == "error" and not record.get("metrics"):
+            raise NoTraceError(f"run {run_id} has no trace: its controller could not be built (status error; "
+                               "`lanebench table DIR --ids` and the record's message say why); fix it and rerun the "
+                               "suite into this folder (errored runs are rerun)")
+        raise NoTraceError(f'run {run_id} has no trace: it was run with traces = "none"; {how_to_trace(out, [run_id])}')
     try:
         data = path.read_bytes()
         if "trace_sha256" in record and hashlib.sha256(data).hexdigest() != record["trace_sha256"]:
@@ -380,13 +384,6 @@ def load_trace(out: Path, run_id: str, record: dict | None = None) -> dict[str, 
     except Exception as exc:  # OSError, ValueError, zipfile.BadZipFile, EOFError ...: every way an NPZ breaks
         raise DamagedRunError(f"run {run_id}: damaged trace {path} ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
                               "rerun the suite into this folder to redo it") from None
-
-
-def no_trace_reason(record: dict) -> str:
-    """Why a run has no stored trace."""
-    if record.get("status") == "error" and not record.get("metrics"):
-        return "its controller could not be built (status error)"
-    return 'it was run with traces = "none"'
 
 
 def how_to_trace(out: Path, ids: list[str]) -> str:

@@ -234,8 +234,9 @@ def test_malformed_input_is_one_line_exit_2(name, tmp_path, capsys):
 
 def test_absurd_size_names_the_numbers_and_the_override(tmp_path, capsys):
     _, cap = _run(tmp_path, capsys, CASES["seeds_absurd"])
-    # 1e8 seeds x 1 scenario x 2 controllers; 0.5 s / 1 ms = 500 steps; 89 bytes per step before compression
-    assert "200000000 runs" in cap.err and "100000000000 steps in all" in cap.err and "8.9e+03 GB" in cap.err
+    # 1e8 seeds x 1 scenario x 2 controllers; 0.5 s / 1 ms = 500 steps; decimated traces (the default): at most
+    # 50 + 3 samples of 96 bytes (step, t, x, x_ref, u, u_cmd) and 500 bits, 5151 bytes per run
+    assert "200000000 runs" in cap.err and "100000000000 steps in all" in cap.err and "1.03e+03 GB" in cap.err
     assert "--allow-large" in cap.err
 
 

@@ -14,14 +14,9 @@ from lanebench.compare.store import load_trace, update_flags
 from lanebench.compare.suite import load_suite
 from lanebench.plants import Scenario
 from lanebench.compare.tables import load_summary
-from suite_text import suite_toml
+from suite_text import PAPER_START, suite_toml
 
-SUITE = suite_toml("tiny", """
-[[scenarios]]
-id = "ellipse"
-reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
-x0 = [1.1, 0.2, 0.0]
-""", seeds=2, horizon=1.0, dt=0.002)
+SUITE = suite_toml("tiny", PAPER_START, seeds=2, horizon=1.0, dt=0.002)
 
 
 @pytest.fixture(scope="module")

@@ -17,16 +17,11 @@ from lanebench.compare.store import (TRACE_LEVELS, DamagedRunError, NoTraceError
 from lanebench.compare.suite import SuiteError, load_suite
 from lanebench.compare.tables import load_results
 from lanebench.plants import Scenario
-from suite_text import suite_toml
+from suite_text import PAPER_START, suite_toml
 
 # The paper's start (1.1, 0.2, 0): lqr leaves the lane within 2 s, so the worst-margin
 # and first-violation steps are exercised; lqr_20hz updates every 50th step.
-SUITE = suite_toml("traces", """
-[[scenarios]]
-id = "ellipse"
-reference = { kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }
-x0 = [1.1, 0.2, 0.0]
-""", seeds=2, horizon=2.0, defaults="lane_half_width = 0.2\nnoise_std = [0.01, 0.01, 0.01]\n")
+SUITE = suite_toml("traces", PAPER_START, seeds=2, horizon=2.0, defaults="lane_half_width = 0.2\nnoise_std = [0.01, 0.01, 0.01]\n")
 
 
 @pytest.fixture(scope="module")
