@@ -6,13 +6,14 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from lanebench.compare.runner import run_suite
 from lanebench.compare.metrics import TIMING
-from lanebench.compare.store import finished_ids, load_trace
+from lanebench.compare.store import FolderBusyError, finished_ids, folder_lock, load_trace
 from lanebench.compare.suite import load_suite
 from suite_text import suite_toml
 
@@ -47,6 +48,18 @@ def reference(tmp_path_factory):
     return root
 
 
+def _wait_until_unlocked(out: Path, timeout: float = 30.0) -> None:
+    """Until the folder's lock is free: SIGKILLed pool workers hold it until the kernel has ended them."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with folder_lock(out):
+                return
+        except FolderBusyError:
+            time.sleep(0.01)
+    raise AssertionError(f"{out} still locked {timeout} s after SIGKILL")
+
+
 def test_sigkill_then_resume_equals_uninterrupted(reference, tmp_path):
     suite_file = reference / "resume.toml"
     total = len(load_suite(str(suite_file)).runs())
@@ -62,6 +75,7 @@ def test_sigkill_then_resume_equals_uninterrupted(reference, tmp_path):
         time.sleep(0.01)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    _wait_until_unlocked(out)
     done_at_kill = finished_ids(out)
     assert 1 <= len(done_at_kill) < total, "the kill must land mid-sweep"
     mtimes = {rid: (out / "runs" / f"{rid}.json").stat().st_mtime_ns for rid in done_at_kill}
