@@ -44,6 +44,19 @@ Every result is checked: x is read only when the solver reports solved, then the
 CBF row are verified within ``tol``; NaN/Inf in the data is caught before the solve
 (``QPDataError`` naming the term). Any failure applies ``fallback`` and is counted in
 ``diagnostics()``, with one warning per cause and run.
+
+Skipped solves. Without the CBF row the QP separates (H diagonal): its optimum is u = clip(u_nom) to the
+box and delta = 0 (rho, rho_1 >= 0). When that point satisfies the row, L_g h clip(u_nom) >= b (in floating
+point, as written; b includes the ``safety_event`` margin), it is feasible for the full QP and so its
+optimum, the unique one (the objective is strictly convex in u, and in delta or delta is pinned to 0):
+``solve`` returns it with status ``skipped`` and the backend is not called. OSQP's answer to the same QP
+is that point within its tolerance, so a run moves only in its last bits (robustness rows, 20 s: states
+and inputs within 7e-13, update steps identical). The backend keeps the warm start of its last call;
+warm-starting it from the skipped optimum (primal and dual) instead changed iteration counts by noise
+only, so it is not done. Diagnostics: ``solves`` counts every update (a QP posed), ``skipped`` those
+answered this way, ``status_<status>`` the backend calls by final status, and ``iter_mean`` /
+``iter_max`` are over backend calls only (NaN when every QP was skipped): the calls left are the ones
+with an active row, which take more iterations than the average call did before the shortcut.
 """
 
 from __future__ import annotations
@@ -87,8 +100,11 @@ class HalfspaceBoxQP:
     ``solve`` returns (status, (v, w, delta) or None, iterations); v, w are returned clipped
     into the box after the box, delta's bounds and the row passed the check within ``tol``
     (relative to 1 + |bound| for the box and the row, absolute for delta). Subclasses implement
-    ``_solve`` for one backend.
+    ``_solve`` for one backend. ``shortcut = False`` (an instance attribute; tests and
+    bench/bench_cbf_qp.py set it) sends every QP to the backend, skipped ones included.
     """
+
+    shortcut = True
 
     def __init__(self, H, lower, upper, slack_weight: float, slack_linear: float, tol: float):
         self.H = (float(H[0]), float(H[1]))
@@ -102,12 +118,20 @@ class HalfspaceBoxQP:
         self._box_tol = (*(x - tol * (1.0 + abs(x)) for x in self.lo), *(x + tol * (1.0 + abs(x)) for x in self.hi))
 
     def solve(self, u_nom, a, b) -> tuple[str, tuple[float, float, float] | None, int]:
-        """Solve for u_nom = (v, w), CBF row a = (a_v, a_w) and bound b; raises QPDataError on NaN/Inf."""
+        """Solve for u_nom = (v, w), CBF row a = (a_v, a_w) and bound b; raises QPDataError on NaN/Inf.
+        When the box-clipped u_nom satisfies the row it is the optimum with delta = 0 (module doc,
+        "Skipped solves"): returned with status "skipped" and 0 iterations, the backend not called."""
         if not math.isfinite(u_nom[0] + u_nom[1] + a[0] + a[1] + b):  # one test on the hot path
             for term, value in (("u_nom", u_nom[0]), ("u_nom", u_nom[1]), ("L_g h (CBF row)", a[0]),
                                 ("L_g h (CBF row)", a[1]), ("CBF bound b = -eta(h) - dh/dt", b)):
                 if not math.isfinite(value):
                     raise _bad(term, value)
+        (lv, lw), (hv, hw) = self.lo, self.hi
+        v, w = u_nom
+        v = lv if v < lv else hv if v > hv else v
+        w = lw if w < lw else hw if w > hw else w
+        if a[0] * v + a[1] * w >= b and self.shortcut:
+            return "skipped", (v, w, 0.0), 0
         status, z, iters = self._solve(u_nom, a, b)
         if status != "solved":  # ADMM's adaptive rho can collapse on degenerate rows: one retry
             status, z, more = self._retry(u_nom, a, b)
@@ -168,32 +192,34 @@ class OSQPCore(HalfspaceBoxQP):
         self._l = np.array([-np.inf, self.lo[0], self.lo[1], 0.0])
         u = np.array([np.inf, self.hi[0], self.hi[1], self.delta_max])
         self._osqp, self._P, self._A, self._u = osqp, P, A, u
+        self._infty = float(osqp.constant("OSQP_INFTY"))
         self._settings = dict(warm_starting=True, polishing=True, verbose=False, eps_abs=eps_abs, eps_rel=eps_rel,
                               max_iter=max_iter)
-        self._prob = self._instance(adaptive_rho_interval=_RHO_INTERVAL)
+        self._solver = self._instance(adaptive_rho_interval=_RHO_INTERVAL)
 
     def _instance(self, **settings):
-        """An OSQP instance set up on the current data."""
+        """The extension-level solver (``osqp.OSQP()._solver``) of an OSQP instance set up on the current data."""
         prob = self._osqp.OSQP()
         prob.setup(self._P, self._q, sp.csc_matrix((self._Ax.copy(), self._A.indices, self._A.indptr), shape=(4, 3)),
                    self._l, self._u, **self._settings, **settings)
-        return prob
+        return prob._solver
 
-    def _solve(self, u_nom, a, b, prob=None):
+    def _solve(self, u_nom, a, b, solver=None):
         q, Ax, l = self._q, self._Ax, self._l
         q[0] = -2.0 * self.H[0] * u_nom[0]
         q[1] = -2.0 * self.H[1] * u_nom[1]
         Ax[0] = a[0]
         Ax[2] = a[1]
-        l[0] = b
-        if prob is None:
-            prob = self._prob
-            prob.update(q=q, Ax=Ax, l=l)
-        res = prob.solve(raise_error=False)
-        info = res.info
+        l[0] = b if b > -self._infty else -self._infty  # as OSQP.update clips l
+        if solver is None:
+            solver = self._solver
+            solver.update_data_vec(q, l, None)
+            solver.update_data_mat(None, None, Ax, None)
+        solver.solve()
+        info = solver.info
         if info.status_val != self._solved:
             return info.status, None, info.iter
-        return "solved", tuple(res.x.tolist()), info.iter
+        return "solved", tuple(solver.solution.x.tolist()), info.iter
 
     def _solve_fresh(self, u_nom, a, b, settings):
         return self._solve(u_nom, a, b, self._instance(**settings))
@@ -329,7 +355,7 @@ class CBFQP(Controller):
         self._s = None  # closest-point hint [s] for the look-ahead point
         self._prev = None
         self._warned: set[str] = set()
-        self._counts = {"solves": 0, "status_solved": 0, "modified": 0, "slack_used": 0, "global_projections": 0,
+        self._counts = {"solves": 0, "skipped": 0, "status_solved": 0, "modified": 0, "slack_used": 0, "global_projections": 0,
                         "fail_nonfinite": 0, "fail_status": 0, "fail_check": 0,
                         "fallback_nominal_clipped": 0, "fallback_brake": 0, "fallback_previous": 0}
         self._iters, self._iter_max, self._slack_max, self._h_min = 0, 0, 0.0, math.inf
@@ -419,13 +445,17 @@ class CBFQP(Controller):
             status, z, iters = self._qp.solve(u_nom, (a_v, a_w), -eta - dh0 + self._margin)
         except QPDataError as exc:
             return self._fallback(u_nom, "fail_nonfinite", str(exc))
+        if h < self._h_min:
+            self._h_min = h
+        if status == "skipped":  # the clipped nominal is the optimum: not modified, no slack
+            counts["skipped"] += 1
+            self._prev = z[:2]
+            return z[0], z[1]
         key = self._status_keys.get(status) or self._status_keys.setdefault(status, _status_key(status))
         counts[key] = counts.get(key, 0) + 1
         self._iters += iters
         if iters > self._iter_max:
             self._iter_max = iters
-        if h < self._h_min:
-            self._h_min = h
         if z is None:
             cause = "fail_check" if status == "check_failed" else "fail_status"
             return self._fallback(u_nom, cause, f"QP {status} at t = {t:.6g} s")
@@ -461,7 +491,7 @@ class CBFQP(Controller):
         self._nominal.advance(t, x, u_applied, dt)
 
     def diagnostics(self) -> dict[str, float]:
-        n = self._counts["solves"] - self._counts["fail_nonfinite"]
+        n = self._counts["solves"] - self._counts["fail_nonfinite"] - self._counts["skipped"]  # backend calls
         out = {k: float(v) for k, v in self._counts.items()}
         out.update(iter_mean=self._iters / n if n else math.nan, iter_max=float(self._iter_max),
                    slack_max=self._slack_max, h_min=self._h_min, start_h=self._start_h,

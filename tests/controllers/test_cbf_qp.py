@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from hypothesis import example, HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
@@ -87,8 +88,121 @@ def test_every_solved_qp_is_the_closed_form_projection(core, case):
         if expected is None:
             assert z is None and status != "solved"
         else:
-            assert status == "solved", status
+            assert status in ("solved", "skipped"), status
             assert np.allclose(z, expected, atol=1e-4, rtol=0), (z, expected)
+            if status == "skipped":  # the projection at mu = 0: clip(u_nom), delta = 0, exactly
+                assert np.array_equal(z, expected), (z, expected)
+
+
+def _osqp_reference(u_nom, a, b, lo, hi, H, rho, rho1):
+    """The filter's QP built here from dense matrices and solved cold by OSQP's public API at 1e-10:
+    (v, w, delta) or None if not solved."""
+    import osqp
+
+    P = sp.csc_matrix(np.diag([2.0 * H[0], 2.0 * H[1], 2.0 * rho if rho > 0 else 2.0]))
+    A = sp.csc_matrix(np.array([[a[0], a[1], 1.0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]))
+    prob = osqp.OSQP()
+    prob.setup(P, np.array([-2.0 * H[0] * u_nom[0], -2.0 * H[1] * u_nom[1], rho1 if rho > 0 else 0.0]), A,
+               np.array([b, lo[0], lo[1], 0.0]), np.array([np.inf, hi[0], hi[1], np.inf if rho > 0 else 0.0]),
+               eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+    res = prob.solve(raise_error=False)
+    return tuple(res.x) if res.info.status == "solved" else None
+
+
+def _kkt_optimal_at_zero_slack(z, u_nom, a, b, lo, hi, H, rho1) -> bool:
+    """KKT conditions of the QP at z = (v, w, 0) with a zero CBF multiplier: feasible, and the objective's
+    gradient (2 H (u - u_nom), rho_1) in the box's and delta >= 0's inward normal cone. Convex QP: KKT is
+    optimality."""
+    u = z[:2]
+    if not (z[2] == 0.0 and a[0] * u[0] + a[1] * u[1] >= b):
+        return False
+    for ui, ni, Hi, l, h in zip(u, u_nom, H, lo, hi):
+        g = 2.0 * Hi * (ui - ni)
+        if not (l <= ui <= h and (g == 0.0 or (ui == l and g > 0) or (ui == h and g < 0))):
+            return False
+    return rho1 >= 0.0
+
+
+@pytest.mark.parametrize("barrier,slack", [("lookahead", (100.0, 100.0)), ("lookahead", (0.0, 0.0)),
+                                           ("lookahead", (10.0, 1.0)), ("paper", (100.0, 100.0))])
+def test_skipped_qps_are_the_optimum_on_random_states(barrier, slack):
+    """400 random states about the paper's ellipse (lateral offset up to 1.5 r_hw, heading error up to 1 rad),
+    nominal inputs uniform in twice the box, CBF rows from the filter's own barrier: every QP answered without
+    OSQP satisfies the KKT conditions at delta = 0 and equals a cold OSQP solve of the same QP built here at
+    1e-10; every QP sent to OSQP agrees with it too. Both kinds occur."""
+    rho, rho1 = slack
+    f, scenario = _filter(Ellipse(), 0.2, barrier=barrier, slack_weight=rho, slack_linear=rho1)
+    ref, lim, lam = scenario.reference, scenario.limits, f.config.lam
+    lo, hi, H = (lim.v_min, lim.w_min), (lim.v_max, lim.w_max), f.config.H
+    rng = np.random.default_rng(14)
+    kinds = {"skipped": 0, "solved": 0}
+    for _ in range(400):
+        t = rng.uniform(0.0, ref.period)
+        xd, yd, thd = ref.state(t)
+        off = rng.uniform(-0.3, 0.3)
+        x = (xd - off * math.sin(thd), yd + off * math.cos(thd), thd + rng.uniform(-1.0, 1.0))
+        u_nom = tuple(rng.uniform(-12.0, 12.0, 2))
+        h, a_v, a_w, dh0 = f.barrier(t, x)
+        a, b = (a_v, a_w), -lam * h - dh0
+        status, z, _ = f._qp.solve(u_nom, a, b)
+        expected = _osqp_reference(u_nom, a, b, lo, hi, H, rho, rho1)
+        if expected is None:  # a hard row the box cannot meet
+            assert status != "skipped" and z is None
+            continue
+        kinds[status] += 1
+        if status == "skipped":
+            assert _kkt_optimal_at_zero_slack(z, u_nom, a, b, lo, hi, H, rho1), (z, u_nom, a, b)
+            assert np.allclose(z, expected, atol=1e-7, rtol=0), (z, expected)
+        else:
+            assert status == "solved" and np.allclose(z, expected, atol=1e-4, rtol=0), (status, z, expected)
+    assert min(kinds.values()) >= 40, kinds
+
+
+@pytest.mark.parametrize("trigger", [None, {"kind": "safety_event", "margin": 0.05, "sigma": 0.1, "eps": 0.02}])
+def test_skipping_leaves_the_closed_loop_as_with_every_qp_solved(trigger, monkeypatch):
+    """The first 2 s of the paper scenario (the row is active in 594 of 2000 updates), every step and
+    event-triggered: the same update steps, states and inputs within 1e-9 with and without the shortcut, the
+    same modified count; diagnostics add up (solves = skipped + status_solved)."""
+    scenario = Scenario.from_spec({**load_suite("paper").scenarios[0][1], "horizon": 2.0})
+    params = {"trigger": trigger} if trigger else {}
+    skip = simulate(controllers.make("cbf_qp", **params), scenario, seed=0)
+    monkeypatch.setattr(OSQPCore, "shortcut", False)
+    every = simulate(controllers.make("cbf_qp", **params), scenario, seed=0)
+    assert skip.status == every.status == "ok"
+    assert np.array_equal(skip.updated, every.updated)
+    assert np.allclose(skip.x, every.x, atol=1e-9, rtol=0) and np.allclose(skip.u, every.u, atol=1e-9, rtol=0)
+    d, e = skip.diagnostics, every.diagnostics
+    assert e["skipped"] == 0 and e["status_solved"] == e["solves"]
+    assert 0 < d["skipped"] < d["solves"] and d["skipped"] + d["status_solved"] == d["solves"] == e["solves"]
+    assert d["modified"] == e["modified"] == d["status_solved"]  # every QP sent to OSQP needed the row here
+
+
+def test_the_direct_osqp_calls_match_the_public_wrapper_bit_for_bit():
+    """OSQPCore calls OSQP's extension solver directly; the public ``OSQP.update`` + ``solve`` on the same
+    problem, warm-started over the same 300 instances, gives the same x, status and iterations, bit for bit."""
+    import osqp
+
+    H, lo, hi, rho, rho1 = (1.0, 2.0), (-1.0, -3.0), (2.0, 3.0), 100.0, 100.0
+    core = OSQPCore(H, lo, hi, rho, rho1, 1e-5)
+    P = sp.csc_matrix((np.array([2.0, 4.0, 200.0]), np.array([0, 1, 2]), np.array([0, 1, 2, 3])), shape=(3, 3))
+    Ax = np.array([0.0, 1.0, 0.0, 1.0, 1.0, 1.0])
+    A = sp.csc_matrix((Ax.copy(), np.array([0, 1, 0, 2, 0, 3]), np.array([0, 2, 4, 6])), shape=(4, 3))
+    l, u = np.array([-np.inf, -1.0, -3.0, 0.0]), np.array([np.inf, 2.0, 3.0, np.inf])
+    prob = osqp.OSQP()
+    prob.setup(P, np.array([0.0, 0.0, rho1]), A, l, u, warm_starting=True, polishing=True, verbose=False,
+               eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, adaptive_rho_interval=25)
+    rng = np.random.default_rng(3)
+    iterations = []
+    for _ in range(300):
+        u_nom, a, b = rng.uniform(-4, 4, 2), rng.uniform(-1, 1, 2), rng.uniform(-2, 6)
+        status, z, iters = core._solve(u_nom, a, b)
+        Ax[0], Ax[2], l[0] = a[0], a[1], b
+        prob.update(q=np.array([-2.0 * H[0] * u_nom[0], -2.0 * H[1] * u_nom[1], rho1]), Ax=Ax, l=l)
+        res = prob.solve(raise_error=False)
+        assert status == res.info.status and iters == res.info.iter
+        assert status != "solved" or z == tuple(res.x)
+        iterations.append(iters)
+    assert len(set(iterations)) > 5  # warm starts differ from instance to instance
 
 
 def test_a_zero_in_the_cbf_row_keeps_its_slot_in_later_updates():
@@ -247,7 +361,7 @@ def test_lookahead_filter_keeps_lqr_in_the_lane_on_the_paper_scenario():
     trace, m = _run(PAPER)
     assert not m["violated"] and m["min_margin"] > 0
     d = trace.diagnostics
-    assert d["modified"] > 0 and d["status_solved"] == d["solves"] == PAPER.steps
+    assert d["modified"] > 0 and d["skipped"] + d["status_solved"] == d["solves"] == PAPER.steps
 
 
 def test_lookahead_filter_keeps_lqr_in_a_narrow_lane_on_a_figure_eight():
@@ -278,7 +392,7 @@ def test_infeasible_row_gives_the_fallback_and_a_count(fallback):
     xd, yd, thd = Ellipse().state(t)
     inside = (xd, yd, thd + 0.3)  # on the centreline: feasible
     first = f.filter_input(t, inside, (0.7, 0.4))
-    assert f.diagnostics()["status_solved"] == 1
+    assert f.diagnostics()["skipped"] + f.diagnostics()["status_solved"] == 1
     outside = (xd - 0.3 * math.sin(thd), yd + 0.3 * math.cos(thd), thd)
     h, lv, lw, dh0 = f.barrier(t, outside)
     assert h < 0 and lv == 0 and lw == 0
