@@ -71,7 +71,9 @@ them: sqp is the fastest that meets the 1e-4 accuracy test, hence the default.
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 import warnings
 from collections import Counter
 from dataclasses import dataclass
@@ -305,6 +307,43 @@ def shift_maps(ocp: OCP, j: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return remap(ocp.w_labels), remap(ocp.g_labels)
 
 
+@dataclass(frozen=True)
+class Build:
+    """What ``reset`` builds from a configuration: the transcription, the nlpsol, its bound arguments (DM)
+    and the warm-start shift Functions by j (filled on first use). All of it is a pure function of the
+    configuration: nothing in it changes with a run (warm starts, parameters, plans and counts live on the
+    controller), so one Build serves any number of runs."""
+
+    ocp: OCP
+    solver: ca.Function
+    args: dict
+    shifts: dict
+
+
+def solver_build(cfg, limits, bound: float, kappa: float, r_hw: float) -> Build:
+    """The Build of NMPC config ``cfg`` for the input box ``limits``, the lane bound r_hw - margin [m], the
+    path's maximum curvature kappa [1/m] and the half-width r_hw [m].
+
+    Cached per process and thread (a bounded LRU) on everything that defines it: the transcription's and the
+    solver's arguments. A sweep then transcribes and builds each configuration once per worker, not once per
+    run (35-38 ms each). Per thread because ``stats()`` of a casadi Function reads its last call's memory,
+    which two threads calling one Function would share."""
+    as_key = lambda M: tuple(tuple(float(v) for v in row) for row in M)  # noqa: E731
+    hessian = cfg.hessian or ("gauss_newton" if cfg.solver == "sqp" else "exact")
+    return _solver_build(threading.get_ident(), cfg.N, float(cfg.delta), cfg.substeps, as_key(cfg.Q), as_key(cfg.R),
+                         (float(limits.v_min), float(limits.w_min)), (float(limits.v_max), float(limits.w_max)),
+                         cfg.lane, float(bound), float(cfg.slack_weight), cfg.lane_offset, float(kappa), float(r_hw),
+                         cfg.solver, cfg.max_iter, float(cfg.tol), hessian)
+
+
+@functools.lru_cache(maxsize=16)  # bounded: a falsifier or sweep over lane widths makes new keys without end
+def _solver_build(thread: int, N, delta, substeps, Q, R, lower, upper, lane, bound, slack_weight, lane_offset, kappa,
+                  r_hw, solver, max_iter, tol, hessian) -> Build:
+    ocp = transcribe(N, delta, substeps, Q, R, lower, upper, lane, bound, slack_weight, lane_offset, kappa, r_hw)
+    args = {"lbx": ca.DM(ocp.lbx), "ubx": ca.DM(ocp.ubx), "lbg": ca.DM(ocp.lbg), "ubg": ca.DM(ocp.ubg)}
+    return Build(ocp, make_solver(ocp, solver, max_iter, tol, hessian), args, {})
+
+
 @register("nmpc")
 class NMPC(Controller):
     """CasADi NMPC tracker (module docstring); periodic at 1 / delta unless another trigger is given."""
@@ -369,12 +408,9 @@ class NMPC(Controller):
         self._r_hw, self._bound = problem.lane.half_width, bound
         self._kappa = 1.0 / problem.reference.min_radius()  # 0 for a straight path
         self._geometric = cfg.lane != "off" and cfg.lane_offset == "geometric"
-        self._ocp = ocp = transcribe(cfg.N, cfg.delta, cfg.substeps, cfg.Q, cfg.R, lim.lower, lim.upper,
-                                     cfg.lane, bound, cfg.slack_weight, cfg.lane_offset, self._kappa, self._r_hw)
-        hessian = cfg.hessian or ("gauss_newton" if cfg.solver == "sqp" else "exact")
-        self._solver = make_solver(ocp, cfg.solver, cfg.max_iter, cfg.tol, hessian)
-        self._args = {"lbx": ca.DM(ocp.lbx), "ubx": ca.DM(ocp.ubx), "lbg": ca.DM(ocp.lbg), "ubg": ca.DM(ocp.ubg)}
-        self._shifts: dict[int, ca.Function] = {}
+        build = solver_build(cfg, lim, bound, self._kappa, self._r_hw)
+        self._ocp = ocp = build.ocp
+        self._solver, self._args, self._shifts = build.solver, build.args, build.shifts
         self._terminal_schedule(problem.reference)
         self._p = np.zeros(ocp.np)
         self._offsets = cfg.delta * np.arange(cfg.N + 1)

@@ -13,7 +13,8 @@ from lanebench.compare.simulate import simulate
 from lanebench.controllers import make
 from lanebench.controllers.base import Problem
 from lanebench.controllers.lqr import error_model
-from lanebench.controllers.nmpc import NMPC, discrete_model, interval_bulge, lane_distance_bound, shift_maps, transcribe
+from lanebench.controllers.nmpc import (NMPC, _solver_build, discrete_model, interval_bulge, lane_distance_bound,
+                                        shift_maps, transcribe)
 from lanebench.plants import Circle, Ellipse, FigureEight, Lane, Limits, Scenario, Sine, Unicycle
 from lanebench.plants.errors import ConfigError
 
@@ -311,3 +312,46 @@ def test_feedforward_fallback_is_applied_only_when_it_keeps_the_lane():
     for _ in range(50):
         z = Unicycle.step(*z, *u_ss, 1e-3)
     assert brute_distance(circle, [z[:2]])[0] > 0.1
+
+
+TIMING = ("solve_ms_p50", "solve_ms_max", "deadline_misses")
+
+
+@pytest.mark.parametrize("params", [{"lane": "soft", "lane_offset": "paper"}, {"lane": "hard"},
+                                    {"solver": "ipopt", "lane": "soft", "lane_offset": "paper"}, {"solver": "fatrop"}])
+def test_a_cached_build_runs_as_a_fresh_one(params):
+    """Runs of one configuration share its transcription and solver (one build per process): a run after another
+    of the same configuration from another start equals, bit for bit, the same run with everything built fresh,
+    and so does that other run; nothing of a run (warm start, parameters, frames, solver memory) reaches the next."""
+    a, b = (Scenario(Ellipse(), 0.2, x0, Limits.symmetric(6.04, 6.04), horizon=1.0)
+            for x0 in ((1.1, 0.2, 0.0), (1.35, -0.1, 1.9)))
+
+    def run(scenario, fresh):
+        if fresh:
+            _solver_build.cache_clear()
+        c = make("nmpc", **params)
+        trace = simulate(c, scenario, seed=0)
+        assert trace.status == "ok", trace.message
+        return c, trace
+
+    first, fresh_a = run(a, fresh=True)
+    second, then_b = run(b, fresh=False)
+    third, then_a = run(a, fresh=False)
+    assert first._solver is second._solver is third._solver and _solver_build.cache_info().hits == 2
+    _, fresh_b = run(b, fresh=True)
+    for now, ref in ((then_a, fresh_a), (then_b, fresh_b)):
+        for field in ("x", "u", "updated"):
+            assert np.array_equal(getattr(now, field), getattr(ref, field)), field
+        assert ({k: v for k, v in now.diagnostics.items() if k not in TIMING}
+                == {k: v for k, v in ref.diagnostics.items() if k not in TIMING})
+    assert not np.array_equal(fresh_a.x, fresh_b.x)
+
+
+def test_the_build_is_keyed_on_what_defines_it():
+    """Another value of any build input (a config field, the input box, the lane width) gets another build."""
+    base = ready()
+    assert ready()._solver is base._solver
+    others = [ready(N=10), ready(tol=1e-7), ready(lane="soft"), ready(lane="hard"), ready(hessian="exact"),
+              ready(Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.0, 6.04))),
+              ready(Scenario(Ellipse(), 0.15, (1.2, 0.0, 1.6), Limits.symmetric(6.04, 6.04)), lane="hard")]
+    assert len({id(c._solver) for c in [base, *others]}) == len(others) + 1
