@@ -5,20 +5,30 @@ lqr + cbf_qp, 20 s at 1 kHz):
   filter      ``CBFQP.filter_input`` per update: barrier, closest point, OSQP update+solve,
               checks (the nominal controller excluded);
   bare OSQP   ``prob.update(q, Ax, l)`` + ``prob.solve()`` on an identical warm-started OSQP
-              problem with the data precomputed;
+              problem with the data precomputed (the public wrapper);
+  direct OSQP the same through OSQP's extension solver (``prob._solver``: ``update_data_vec``,
+              ``update_data_mat``, ``solve``), the path the filter takes; checked to give the same
+              x and iterations as the wrapper on every step;
   qpsolvers   ``qpsolvers.solve_qp(..., solver="osqp")`` per step with the same settings
               (every 10th step: no warm start, so the order does not matter);
   20 s run    wall time of ``compare.simulate`` for the whole closed loop.
+The filter replay and the runs are timed with the closed-form shortcut (a QP whose clipped nominal
+satisfies the row is not sent to OSQP: "skipped") and without it (``OSQPCore.shortcut = False``),
+alternating. Then the robustness suite's ``lqr_cbf_qp`` row (20 s, noise and disturbance) on its first
+``--draws`` draws of each scenario, run to completion as a sweep runs it (``runner.run_one``), with and
+without the shortcut; and the fraction of skipped QPs on the paper run and over those draws (both
+filter rows).
 Times are CPU time of this process (``time.process_time``), so that other load on a shared
 machine does not count; the 20 s run also gives its wall time. Each figure is the best of
 ``--repeat`` repeats (the least disturbed), with the median beside it.
 
-Usage: python bench/bench_cbf_qp.py [--repeat 5]
+Usage: python bench/bench_cbf_qp.py [--repeat 5] [--draws 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import time
@@ -31,7 +41,9 @@ import qpsolvers  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 
 from lanebench import controllers  # noqa: E402
+from lanebench.compare.runner import run_one  # noqa: E402
 from lanebench.compare.simulate import simulate  # noqa: E402
+from lanebench.controllers.cbf_qp import OSQPCore  # noqa: E402
 from lanebench.compare.suite import load_suite  # noqa: E402
 from lanebench.plants import Scenario  # noqa: E402
 from lanebench.controllers.base import Problem  # noqa: E402
@@ -51,15 +63,38 @@ def best(fn, repeat: int) -> tuple[float, float, float]:
     return min(cpu), float(np.median(cpu)), min(wall)
 
 
+@contextlib.contextmanager
+def shortcut(on: bool):
+    """Every filter solving inside sends each QP to OSQP unless ``on`` (the closed-form shortcut)."""
+    OSQPCore.shortcut = on
+    try:
+        yield
+    finally:
+        OSQPCore.shortcut = True
+
+
+def paired(fn, repeat: int) -> dict[bool, tuple[float, float, float]]:
+    """best(fn) with the shortcut on and off, the two alternating ``repeat`` times: {on: (min, median, wall)}."""
+    times: dict[bool, list] = {True: [], False: []}
+    for _ in range(repeat):
+        for on in (True, False):
+            with shortcut(on):
+                times[on].append(best(fn, 1))
+    return {on: (min(t[0] for t in ts), float(np.median([t[1] for t in ts])), min(t[2] for t in ts))
+            for on, ts in times.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--draws", type=int, default=5, help="robustness draws per scenario")
     args = parser.parse_args()
     warnings.filterwarnings("error", message="cbf_qp")  # a fallback would mean timing a failure path
 
     scenario = Scenario.from_spec(load_suite("paper").scenarios[0][1])
     problem = Problem.from_scenario(scenario)
-    run_min, run_med, run_wall = best(lambda: simulate(controllers.make("cbf_qp"), scenario, seed=0), args.repeat)
+    simulate(controllers.make("cbf_qp"), scenario, seed=0)  # warm-up: imports, the gain schedule
+    runs = paired(lambda: simulate(controllers.make("cbf_qp"), scenario, seed=0), args.repeat)
 
     trace = simulate(controllers.make("cbf_qp"), scenario, seed=0)
     if trace.status != "ok":
@@ -79,15 +114,20 @@ def main() -> None:
     lam, lo, hi = filt.config.lam, problem.limits.lower, problem.limits.upper
     rho, rho1 = filt.config.slack_weight, filt.config.slack_linear
 
-    def replay_filter():
-        f = controllers.make("cbf_qp")
-        f.reset(problem, seed=0)
-        fi = f.filter_input
-        t0 = time.process_time()
-        for t, x, u in zip(ts, xs, u_noms):
-            fi(t, x, u)
-        replay_filter.elapsed = time.process_time() - t0
-        replay_filter.diag = f.diagnostics()
+    def replayer(on: bool):
+        def replay():
+            f = controllers.make("cbf_qp")
+            f.reset(problem, seed=0)
+            f._qp.shortcut = on
+            fi = f.filter_input
+            t0 = time.process_time()
+            for t, x, u in zip(ts, xs, u_noms):
+                fi(t, x, u)
+            replay.elapsed = time.process_time() - t0
+            replay.diag = f.diagnostics()
+        return replay
+
+    replay_filter, replay_every_qp = replayer(True), replayer(False)
 
     # the same QP, built here from scratch: z = (v, w, delta), rows CBF, v box, w box, delta >= 0
     qs = [np.array([-2.0 * u[0], -2.0 * u[1], rho1]) for u in u_noms]
@@ -101,11 +141,30 @@ def main() -> None:
         prob = osqp.OSQP()
         prob.setup(P, qs[0], A, ls[0], upper, warm_starting=True, **SETTINGS)
         update, solve = prob.update, prob.solve
+        out = []
         t0 = time.process_time()
         for q, Ax, l in zip(qs, Axs, ls):
             update(q=q, Ax=Ax, l=l)
-            solve(raise_error=False)
+            out.append(solve(raise_error=False).x)
         replay_bare.elapsed = time.process_time() - t0
+        replay_bare.iters = prob._solver.info.iter
+        replay_bare.x = out
+
+    def replay_direct():
+        prob = osqp.OSQP()
+        prob.setup(P, qs[0], A, ls[0], upper, warm_starting=True, **SETTINGS)
+        ext = prob._solver
+        update_vec, update_mat, solve = ext.update_data_vec, ext.update_data_mat, ext.solve
+        out = []
+        t0 = time.process_time()
+        for q, Ax, l in zip(qs, Axs, ls):
+            update_vec(q, l, None)
+            update_mat(None, None, Ax, None)
+            solve()
+            out.append(ext.solution.x)
+        replay_direct.elapsed = time.process_time() - t0
+        replay_direct.iters = ext.info.iter
+        replay_direct.x = out
 
     sub = range(0, N, 10)
     Gs = [sp.csc_matrix(-Axs[k][[0, 2, 4]].reshape(1, 3)) for k in sub]  # sparse, built untimed: qpsolvers' best case
@@ -119,31 +178,75 @@ def main() -> None:
         replay_qpsolvers.elapsed = time.process_time() - t0
 
     results = {}
-    for name, fn, n in (("filter", replay_filter, N), ("bare", replay_bare, N), ("qpsolvers", replay_qpsolvers, len(sub))):
+    cases = (("filter", replay_filter, N), ("filter_every", replay_every_qp, N), ("bare", replay_bare, N),
+             ("direct", replay_direct, N), ("qpsolvers", replay_qpsolvers, len(sub)))
+    for name, fn, n in cases:
         fn()  # warm-up
-        per = []
-        for _ in range(args.repeat):
+    per = {name: [] for name, _, _ in cases}
+    for _ in range(args.repeat):  # interleaved, so that load changes hit every method alike
+        for name, fn, n in cases:
             fn()
-            per.append(fn.elapsed / n)
-        results[name] = (min(per), float(np.median(per)))
+            per[name].append(fn.elapsed / n)
+    results = {name: (min(v), float(np.median(v))) for name, v in per.items()}
+    identical = (replay_bare.iters == replay_direct.iters
+                 and all(np.array_equal(a, b) for a, b in zip(replay_bare.x, replay_direct.x)))
 
-    f, b, q = results["filter"][0], results["bare"][0], results["qpsolvers"][0]
-    d = replay_filter.diag
+    f, b, q = results["filter_every"][0], results["bare"][0], results["qpsolvers"][0]
+    d, e = replay_filter.diag, replay_every_qp.diag
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
           f"osqp {osqp.__version__}, qpsolvers {qpsolvers.__version__}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC")
-    print(f"paper scenario, lookahead barrier, {N} updates; filter: {d['status_solved']:.0f} solved, "
-          f"{d['modified']:.0f} modified, mean {d['iter_mean']:.1f} OSQP iterations")
+    print(f"load average {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f} at start of output")
+    print(f"paper scenario, lookahead barrier, {N} updates; filter: {d['skipped']:.0f} skipped "
+          f"({d['skipped'] / d['solves']:.1%}), {d['status_solved']:.0f} solved by OSQP, {d['modified']:.0f} modified, "
+          f"mean {d['iter_mean']:.1f} OSQP iterations per OSQP call ({e['iter_mean']:.1f} with every QP sent to OSQP)")
     print()
     print("| what | best CPU [us/update] | median CPU [us/update] |")
     print("|---|---|---|")
-    print(f"| filter (nominal excluded) | {1e6 * f:.1f} | {1e6 * results['filter'][1]:.1f} |")
-    print(f"| bare OSQP update+solve | {1e6 * b:.1f} | {1e6 * results['bare'][1]:.1f} |")
+    print(f"| filter, shortcut (nominal excluded) | {1e6 * results['filter'][0]:.1f} | {1e6 * results['filter'][1]:.1f} |")
+    print(f"| filter, every QP to OSQP | {1e6 * f:.1f} | {1e6 * results['filter_every'][1]:.1f} |")
+    print(f"| bare OSQP update+solve, public wrapper | {1e6 * b:.1f} | {1e6 * results['bare'][1]:.1f} |")
+    print(f"| bare OSQP, extension solver directly | {1e6 * results['direct'][0]:.1f} | {1e6 * results['direct'][1]:.1f} |")
     print(f"| qpsolvers.solve_qp(osqp) | {1e6 * q:.1f} | {1e6 * results['qpsolvers'][1]:.1f} |")
     print()
-    print(f"filter / bare OSQP       = {f / b:.2f}  (target <= 1.5)")
-    print(f"qpsolvers / filter       = {q / f:.1f}  (target >= 10)")
-    print(f"20 s run at 1 kHz (lqr + cbf_qp, whole closed loop): CPU best {run_min:.2f} s, median {run_med:.2f} s, "
-          f"wall best {run_wall:.2f} s (target <= 1.5 s)")
+    print(f"direct / public OSQP call = {results['direct'][0] / b:.2f}; identical x and iterations on all {N} steps: "
+          f"{identical}")
+    print(f"filter (every QP) / bare OSQP = {f / b:.2f} (public wrapper), {f / results['direct'][0]:.2f} (direct); "
+          f"target <= 1.5; filter with shortcut / every QP = {results['filter'][0] / f:.2f}")
+    print(f"qpsolvers / filter (every QP) = {q / f:.1f}  (target >= 10)")
+    for on, label in ((True, "shortcut"), (False, "every QP to OSQP")):
+        r = runs[on]
+        print(f"paper 20 s run at 1 kHz (lqr + cbf_qp, whole closed loop), {label}: CPU best {r[0]:.3f} s, "
+              f"median {r[1]:.3f} s, wall best {r[2]:.3f} s")
+    robustness(args)
+
+
+def robustness(args) -> None:
+    """The robustness suite's filter rows on their first draws: CPU per lqr_cbf_qp run with and without the
+    shortcut (paired, alternating), skipped fractions of both filter rows."""
+    specs = [s for s in load_suite("robustness").runs() if s.case < args.draws
+             and s.controller_id in ("lqr_cbf_qp", "lqr_cbf_qp_et")]
+    run_one(specs[0])  # imports, gain schedules
+    cpu: dict[bool, list] = {True: [], False: []}
+    skipped: dict[str, list] = {"lqr_cbf_qp": [], "lqr_cbf_qp_et": []}
+    for spec in specs:
+        fractions = []
+        for on in (True, False):
+            with shortcut(on):
+                t0 = time.process_time()
+                record, _ = run_one(spec)
+                elapsed = time.process_time() - t0
+            if spec.controller_id == "lqr_cbf_qp":
+                cpu[on].append(elapsed)
+            fractions.append(record["diagnostics"]["skipped"] / record["diagnostics"]["solves"])
+        skipped[spec.controller_id].append(fractions[0])
+    n = len(cpu[True])
+    print(f"robustness lqr_cbf_qp, {n} runs of 20 s (first {args.draws} draws per scenario), CPU per run "
+          f"(run_one: build, simulate, metrics): shortcut median {np.median(cpu[True]):.3f} s "
+          f"(min {min(cpu[True]):.3f}, max {max(cpu[True]):.3f}); every QP to OSQP median {np.median(cpu[False]):.3f} s; "
+          f"ratio of medians {np.median(cpu[True]) / np.median(cpu[False]):.2f} (target <= 0.4 s)")
+    for row, fr in skipped.items():
+        print(f"robustness {row}: skipped QPs median {np.median(fr):.1%} over {len(fr)} runs "
+              f"(min {min(fr):.1%}, max {max(fr):.1%})")
 
 
 if __name__ == "__main__":

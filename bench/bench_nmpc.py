@@ -9,7 +9,11 @@ geometric rows' frames depend on each method's own previous plan, so the same st
 the same NLP. Finally one 20 s closed-loop run per lane setting (geometric rows included) is timed end to
 end, with the per-update p50 of the engine's timing.
 
-    python bench/bench_nmpc.py [--lane off|soft] [--states 400] [--closed-loop-only]
+    python bench/bench_nmpc.py [--lane off|soft] [--states 400] [--closed-loop-only] [--builds-only]
+
+``--builds-only``: the per-run build (transcription, nlpsol, bound arguments: ``nmpc.solver_build``) that
+``reset`` takes fresh (cache cleared) and cached, CPU time, per lane setting and solver; and the robustness
+suite's ``nmpc_lane`` row, 20 s runs as a sweep runs them (``runner.run_one``), fresh build against cached.
 
 The closed-loop table also gives the per-update p50 in process CPU time (time.process_time), which an
 oversubscribed machine inflates far less than wall time.
@@ -30,7 +34,9 @@ import numpy as np  # noqa: E402
 from lanebench.compare.simulate import simulate  # noqa: E402
 from lanebench.controllers import make  # noqa: E402
 from lanebench.controllers.base import Problem  # noqa: E402
-from lanebench.controllers.nmpc import discrete_model, terminal_weight, tracking_error  # noqa: E402
+from lanebench.compare.runner import run_one  # noqa: E402
+from lanebench.compare.suite import load_suite  # noqa: E402
+from lanebench.controllers.nmpc import _solver_build, discrete_model, terminal_weight, tracking_error  # noqa: E402
 from lanebench.plants import Ellipse, Limits, Scenario  # noqa: E402
 
 PAPER = Scenario(Ellipse(), 0.2, (1.1, 0.2, 0.0), Limits.symmetric(6.04, 6.04))
@@ -115,9 +121,13 @@ def main():
     ap.add_argument("--lane", choices=["off", "soft"], default="off")
     ap.add_argument("--states", type=int, default=400)
     ap.add_argument("--closed-loop-only", action="store_true")
+    ap.add_argument("--builds-only", action="store_true")
     args = ap.parse_args()
     if args.closed_loop_only:
         closed_loop()
+        return
+    if args.builds_only:
+        builds()
         return
     problem = Problem.from_scenario(PAPER)
 
@@ -156,6 +166,49 @@ def main():
         print(f"| {name} | {solve50:.3f} | {upd50:.3f} | {upd95:.3f} | {p50 / upd50:.1f}x | {err:.1e} | {it:.2f} | {fails} |")
 
     closed_loop()
+    builds()
+
+
+def builds(repeat: int = 5, draws: int = 3):
+    """CPU time of ``reset`` with the build fresh and cached (best of ``repeat``), per setting; then the
+    robustness nmpc_lane row's first ``draws`` draws per scenario, each run fresh and cached (alternating)."""
+    problem = Problem.from_scenario(PAPER)
+    print(f"\n{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, load {os.getloadavg()}")
+    print("| reset of one run (CPU, best of 5) | fresh build [ms] | cached [ms] | saved [ms] |")
+    print("|---|---|---|---|")
+    settings = (dict(lane="off"), dict(lane="soft", lane_offset="paper"), dict(lane="hard"),
+                dict(solver="ipopt"), dict(solver="fatrop"))
+    make("nmpc").reset(problem, seed=0)  # imports, the terminal-weight schedule
+    for params in settings:
+        times = {True: [], False: []}
+        for _ in range(repeat):
+            for fresh in (True, False):
+                if fresh:
+                    _solver_build.cache_clear()
+                c = make("nmpc", **params)
+                t0 = process_time()
+                c.reset(problem, seed=0)
+                times[fresh].append(process_time() - t0)
+        a, b = min(times[True]) * 1e3, min(times[False]) * 1e3
+        print(f"| {params} | {a:.1f} | {b:.2f} | {a - b:.1f} |")
+    specs = [s for s in load_suite("robustness").runs() if s.controller_id == "nmpc_lane" and s.case < draws]
+    cpu = {True: [], False: []}
+    same = True
+    for spec in specs:
+        out = {}
+        for fresh in (True, False):
+            if fresh:
+                _solver_build.cache_clear()
+            t0 = process_time()
+            record, trace = run_one(spec)
+            cpu[fresh].append(process_time() - t0)
+            out[fresh] = trace
+        same &= all(np.array_equal(getattr(out[True], f), getattr(out[False], f)) for f in ("x", "u", "updated"))
+    a, b = np.median(cpu[True]), np.median(cpu[False])
+    print(f"robustness nmpc_lane, {len(specs)} runs of 20 s (run_one), CPU per run: fresh build median {a:.3f} s, "
+          f"cached {b:.3f} s, saved {1e3 * (a - b):.0f} ms per run ({(a - b) / a:.0%}); cached runs identical to "
+          f"fresh ones (x, u, update steps): {same}")
+    print(f"load after: {os.getloadavg()}")
 
 
 def closed_loop():
