@@ -50,8 +50,8 @@ box and delta = 0 (rho, rho_1 >= 0). When that point satisfies the row, L_g h cl
 point, as written; b includes the ``safety_event`` margin), it is feasible for the full QP and so its
 optimum, the unique one (the objective is strictly convex in u, and in delta or delta is pinned to 0):
 ``solve`` returns it with status ``skipped`` and the backend is not called. OSQP's answer to the same QP
-is that point within its tolerance, so a run moves only in its last bits (robustness rows, 20 s: states
-and inputs within 7e-13, update steps identical). The backend keeps the warm start of its last call;
+is that point within its tolerance, so a run moves only in its last bits (both filter rows of the
+robustness suite, 10 draws per scenario, 20 s: states and inputs within 7e-13, update steps identical). The backend keeps the warm start of its last call;
 warm-starting it from the skipped optimum (primal and dual) instead changed iteration counts by noise
 only, so it is not done. Diagnostics: ``solves`` counts every update (a QP posed), ``skipped`` those
 answered this way, ``status_<status>`` the backend calls by final status, and ``iter_mean`` /

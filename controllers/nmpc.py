@@ -44,7 +44,8 @@ decision variables; a soft lane also softens x_0 to keep every stage alike, a ha
 This is not the distance to the path: a robot that lags the reference along a curve can leave the lane
 while this offset sits at its bound. The metrics judge safety on the geometric lane regardless.
 
-The NLP is built once per ``reset`` with every time-varying quantity in one parameter vector
+The NLP is built once per configuration and process (``solver_build``, cached: ``reset`` of a run with a
+configuration seen before reuses it) with every time-varying quantity in one parameter vector
 p = (x(t), zeta_d,0..N, u_ss,0..N-1, P_N upper triangle[, geometric lane: (c_k, t_k, B_k) for k = 1..N,
 M_0..M_N-1]). Each update starts from the previous primal and dual solution shifted by
 j = round((t - t_prev) / Delta) intervals (j = 1 at the default 20 Hz), or cold from the reference when there
