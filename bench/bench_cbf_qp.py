@@ -202,11 +202,10 @@ def main() -> None:
     print()
     print("| what | best CPU [us/update] | median CPU [us/update] |")
     print("|---|---|---|")
-    print(f"| filter, shortcut (nominal excluded) | {1e6 * results['filter'][0]:.1f} | {1e6 * results['filter'][1]:.1f} |")
-    print(f"| filter, every QP to OSQP | {1e6 * f:.1f} | {1e6 * results['filter_every'][1]:.1f} |")
-    print(f"| bare OSQP update+solve, public wrapper | {1e6 * b:.1f} | {1e6 * results['bare'][1]:.1f} |")
-    print(f"| bare OSQP, extension solver directly | {1e6 * results['direct'][0]:.1f} | {1e6 * results['direct'][1]:.1f} |")
-    print(f"| qpsolvers.solve_qp(osqp) | {1e6 * q:.1f} | {1e6 * results['qpsolvers'][1]:.1f} |")
+    for key, label in (("filter", "filter, shortcut (nominal excluded)"), ("filter_every", "filter, every QP to OSQP"),
+                       ("bare", "bare OSQP update+solve, public wrapper"),
+                       ("direct", "bare OSQP, extension solver directly"), ("qpsolvers", "qpsolvers.solve_qp(osqp)")):
+        print(f"| {label} | {1e6 * results[key][0]:.1f} | {1e6 * results[key][1]:.1f} |")
     print()
     print(f"direct / public OSQP call = {results['direct'][0] / b:.2f}; identical x and iterations on all {N} steps: "
           f"{identical}")
@@ -242,7 +241,8 @@ def robustness(args) -> None:
     n = len(cpu[True])
     print(f"robustness lqr_cbf_qp, {n} runs of 20 s (first {args.draws} draws per scenario), CPU per run "
           f"(run_one: build, simulate, metrics): shortcut median {np.median(cpu[True]):.3f} s "
-          f"(min {min(cpu[True]):.3f}, max {max(cpu[True]):.3f}); every QP to OSQP median {np.median(cpu[False]):.3f} s; "
+          f"(min {min(cpu[True]):.3f}, max {max(cpu[True]):.3f}); every QP to OSQP median "
+          f"{np.median(cpu[False]):.3f} s; "
           f"ratio of medians {np.median(cpu[True]) / np.median(cpu[False]):.2f} (target <= 0.4 s)")
     for row, fr in skipped.items():
         print(f"robustness {row}: skipped QPs median {np.median(fr):.1%} over {len(fr)} runs "

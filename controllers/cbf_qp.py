@@ -45,18 +45,18 @@ CBF row are verified within ``tol``; NaN/Inf in the data is caught before the so
 (``QPDataError`` naming the term). Any failure applies ``fallback`` and is counted in
 ``diagnostics()``, with one warning per cause and run.
 
-Skipped solves. Without the CBF row the QP separates (H diagonal): its optimum is u = clip(u_nom) to the
-box and delta = 0 (rho, rho_1 >= 0). When that point satisfies the row, L_g h clip(u_nom) >= b (in floating
+Skipped solves. Without the CBF row the QP separates (H diagonal): its optimum is u = clip(u_nom) to the box
+and delta = 0 (rho, rho_1 >= 0). When that point satisfies the row, L_g h clip(u_nom) >= b (in floating
 point, as written; b includes the ``safety_event`` margin), it is feasible for the full QP and so its
 optimum, the unique one (the objective is strictly convex in u, and in delta or delta is pinned to 0):
-``solve`` returns it with status ``skipped`` and the backend is not called. OSQP's answer to the same QP
-is that point within its tolerance, so a run moves only in its last bits (both filter rows of the
-robustness suite, 10 draws per scenario, 20 s: states and inputs within 7e-13, update steps identical). The backend keeps the warm start of its last call;
-warm-starting it from the skipped optimum (primal and dual) instead changed iteration counts by noise
-only, so it is not done. Diagnostics: ``solves`` counts every update (a QP posed), ``skipped`` those
-answered this way, ``status_<status>`` the backend calls by final status, and ``iter_mean`` /
-``iter_max`` are over backend calls only (NaN when every QP was skipped): the calls left are the ones
-with an active row, which take more iterations than the average call did before the shortcut.
+``solve`` returns it with status ``skipped`` and the backend is not called. OSQP's answer to the same QP is
+that point within its tolerance, so a run moves only in its last bits (both filter rows of the robustness
+suite, 10 draws per scenario, 20 s: states and inputs within 7e-13, update steps identical). The backend
+keeps the warm start of its last call; warm-starting it from the skipped optimum (primal and dual) instead
+changed iteration counts by noise only, so it is not done. Diagnostics: ``solves`` counts every update (a QP
+posed), ``skipped`` those answered this way, ``status_<status>`` the backend calls by final status, and
+``iter_mean`` / ``iter_max`` are over backend calls only (NaN when every QP was skipped): the calls left are
+the ones with an active row, which take more iterations than the average call did before the shortcut.
 """
 
 from __future__ import annotations
@@ -355,8 +355,8 @@ class CBFQP(Controller):
         self._s = None  # closest-point hint [s] for the look-ahead point
         self._prev = None
         self._warned: set[str] = set()
-        self._counts = {"solves": 0, "skipped": 0, "status_solved": 0, "modified": 0, "slack_used": 0, "global_projections": 0,
-                        "fail_nonfinite": 0, "fail_status": 0, "fail_check": 0,
+        self._counts = {"solves": 0, "skipped": 0, "status_solved": 0, "modified": 0, "slack_used": 0,
+                        "global_projections": 0, "fail_nonfinite": 0, "fail_status": 0, "fail_check": 0,
                         "fallback_nominal_clipped": 0, "fallback_brake": 0, "fallback_previous": 0}
         self._iters, self._iter_max, self._slack_max, self._h_min = 0, 0, 0.0, math.inf
         self._start_h = math.nan
