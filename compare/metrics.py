@@ -87,9 +87,23 @@ def tracking_error(x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     return e
 
 
+def cost_rates(scenario: Scenario, t: np.ndarray, e: np.ndarray, u: np.ndarray,
+               h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The integrands of J_quad and J_paper at n samples (the metrics' definitions, also the Gymnasium
+    environment's reward): e'Qe + u_mm'R u_mm and e'Qe + R_u(u_mm) + B(h) (eqs. 16-17), with t (n,) [s],
+    e (n, 3) = ``tracking_error``, u (n, 2) the boxed input, u_mm = u - u_ss(t) and h (n,) [m] the
+    geometric lane margin; J_paper's is inf outside the lane or where |u_mm| reaches ubar."""
+    u_mm = u - scenario.reference.feedforwards(t)
+    quad_e = np.einsum("ni,ij,nj->n", e, METRIC_Q, e)
+    quad_u = np.einsum("ni,ij,nj->n", u_mm, METRIC_R, u_mm)
+    paper = (quad_e + actuator_penalty(u_mm, scenario.mismatch_bound(), np.diag(METRIC_R))
+             + barrier_penalty(h, scenario.lane_half_width))
+    return quad_e + quad_u, paper
+
+
 def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:
     """Every metric of the result contract for one trace; NaN where a metric has no value."""
-    dt, N, r_hw = scenario.dt, trace.steps, scenario.lane_half_width
+    dt, N = scenario.dt, trace.steps
     out: dict[str, float] = {"steps": N, "horizon_done": N * dt}
     h = scenario.lane.margins(trace.x)
     outside = h[:N] < 0
@@ -106,13 +120,8 @@ def metrics(trace: Trace, scenario: Scenario) -> dict[str, float]:
     out.update(rms_pos=float(np.sqrt(np.mean(pos ** 2))), rms_heading=float(np.sqrt(np.mean(e[:, 2] ** 2))),
                final_pos=float(pos[-1]))
 
-    u_ss = scenario.reference.feedforwards(trace.t[:N])
-    u_mm = trace.u - u_ss
-    eN = e[:N]
-    quad_e = np.einsum("ni,ij,nj->n", eN, METRIC_Q, eN)
-    quad_u = np.einsum("ni,ij,nj->n", u_mm, METRIC_R, u_mm)
-    out["J_quad"] = float((quad_e + quad_u).sum() * dt)
-    paper = quad_e + actuator_penalty(u_mm, scenario.mismatch_bound(), np.diag(METRIC_R)) + barrier_penalty(h[:N], r_hw)
+    quad, paper = cost_rates(scenario, trace.t[:N], e[:N], trace.u, h[:N])
+    out["J_quad"] = float(quad.sum() * dt)
     out["J_paper"] = float(paper.sum() * dt)  # inf when the lane is left or |u_mm| reaches ubar
 
     updates = int(trace.updated.sum())

@@ -32,6 +32,7 @@ _BUILTINS = {
     "nmpc": "lanebench.controllers.nmpc:NMPC",
     "et_adp": "lanebench.controllers.et_adp:EtADP",
     "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
+    "policy": "lanebench.controllers.policy:Policy",
 }
 _REGISTERED: dict[str, type] = {}
 _OVERRIDES: set[str] = set()  # names registered with override=True
@@ -53,6 +54,15 @@ def is_path(kind: str) -> bool:
     return bool(_PATH.match(kind))
 
 
+def import_path(path: str):
+    """The object at the import path ``"package.module:attr"`` (attr may be dotted); raises what the import raises."""
+    module, _, attr = path.partition(":")
+    obj = importlib.import_module(module)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
 @dataclass
 class Entry:
     """One registered controller: ``source`` is builtin, registered:<module>, plugin:<distribution> or path."""
@@ -67,11 +77,8 @@ class Entry:
             raise PluginError(f"controller {self.name!r} ({self.source}): {self.error}")
         cls = self.target
         if isinstance(cls, str):
-            module, _, attr = cls.partition(":")
             try:
-                cls = importlib.import_module(module)
-                for part in attr.split("."):
-                    cls = getattr(cls, part)
+                cls = import_path(cls)
             except Exception as exc:
                 self.error = f"{type(exc).__name__}: {exc}"
                 raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "
