@@ -26,9 +26,11 @@ from pathlib import Path
 from urllib.parse import unquote, urlparse
 
 PACKAGES = ("lanebench", "lanebench.plants", "lanebench.controllers", "lanebench.compare")
-# Modules that only read, tabulate or draw stored results: editing them leaves every run current.
+# Modules that only read, tabulate or draw stored results, or that no suite run executes (the Gymnasium
+# environment): editing them leaves every run current.
 PRESENTATION = frozenset({"lanebench.compare.cli", "lanebench.compare.tables", "lanebench.compare.stats",
-                          "lanebench.compare.plots", "lanebench.compare.report", "lanebench.controllers.testing"})
+                          "lanebench.compare.plots", "lanebench.compare.report", "lanebench.controllers.testing",
+                          "lanebench.gym"})
 PINNED = ("lanebench", "numpy", "scipy", "casadi", "osqp", "control", "qpsolvers")
 
 

@@ -11,11 +11,12 @@ from lanebench.compare.testing import ConformanceError, check_controller
 from lanebench.controllers.registry import _BUILTINS
 
 NAMES = sorted(_BUILTINS) + ["kanayama"]
+PARAMS = {"policy": {"policy": "lanebench.controllers.policy:feedforward"}}  # its one required field
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_every_registered_controller_conforms(name):
-    check_controller(controllers.get(name))
+    check_controller(controllers.get(name), PARAMS.get(name))
 
 
 def _controller(name: str, update) -> type:
