@@ -1,6 +1,6 @@
 """Fit a tiny policy on LQR rollouts in the Gymnasium environment and benchmark it against the built-ins.
 
-    python examples/policy_benchmark.py [--out DIR] [--jobs N] [--episodes N]
+    python examples/policy_benchmark.py [--out DIR] [--jobs N] [--episodes N] [--horizon S]
 
 Needs the ``gym`` extra (``pip install -e ".[gym]"``). Nothing heavy is trained:
 1. Rollouts: the built-in ``lqr`` drives ``LaneEnv`` (20 Hz, frame_skip = 50) on one period of the paper's
@@ -85,7 +85,7 @@ name = "policy_benchmark"
 seeds = 1
 
 [scenario_defaults]
-horizon = 20.0
+horizon = {horizon}
 dt = 0.001
 limits = {{ v_max = 6.04, w_max = 6.04 }}
 reference = {{ kind = "ellipse", r1 = 1.3, r2 = 1.0, omega = 0.8 }}
@@ -135,7 +135,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("lanebench-results/policy_benchmark"))
     parser.add_argument("--jobs", type=int, default=None)
-    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--episodes", type=int, default=20, help="lqr rollouts to fit on (default 20)")
+    parser.add_argument("--horizon", type=float, default=20.0, help="benchmark run length [s] (default 20)")
     args = parser.parse_args(argv)
 
     from lanebench.compare import load_suite, run_suite
@@ -145,7 +146,7 @@ def main(argv=None) -> int:
     print("W =", np.array2string(W, precision=3, suppress_small=True).replace("\n", "\n    "))
     args.out.mkdir(parents=True, exist_ok=True)
     suite_file = args.out / "policy_benchmark.toml"
-    suite_file.write_text(SUITE.format(W=[[float(w) for w in row] for row in W]))
+    suite_file.write_text(SUITE.format(W=[[float(w) for w in row] for row in W], horizon=args.horizon))
     sys.path.insert(0, str(Path(__file__).resolve().parent))  # "policy_benchmark:linear_policy" for any cwd
     run_suite(load_suite(str(suite_file)), args.out, jobs=args.jobs)
     print(render(comparison(load_summary(args.out), METRICS)))
