@@ -2,7 +2,8 @@
 reproducing the lqr rows (same inputs and states bit for bit, same metrics through a suite)."""
 
 import math
-import textwrap
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,23 @@ from lanebench.controllers.policy import OBSERVATION, observe, to_input
 from lanebench.plants import Circle, ConfigError, Limits, Scenario
 
 from lqr_law import lqr_law, scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "compare"))
+from suite_text import suite_toml  # noqa: E402
+
+POLICY_ROWS = """
+[[controllers]]
+id = "policy"
+kind = "policy"
+policy = "lqr_law:lqr_law"
+policy_params = {}
+[[controllers]]
+id = "policy_20hz"
+kind = "policy"
+policy = "lqr_law:lqr_law"
+policy_params = { knots = 128 }
+trigger = { kind = "periodic", rate_hz = 20 }
+"""
 
 def test_observation_on_a_circle_against_closed_forms():
     """Robot at radius R + 0.05 at angle phi = omega t + 0.1, heading tangent + 0.2: the geometric offset is
@@ -57,38 +75,10 @@ def test_policy_wrapping_the_lqr_law_gives_lqr_bit_for_bit():
 
 
 def test_policy_rows_reproduce_the_lqr_rows_of_a_suite(tmp_path):
-    (tmp_path / "s.toml").write_text(textwrap.dedent("""
-        name = "policy_vs_lqr"
-        seeds = 2
-        [scenario_defaults]
-        horizon = 1.0
-        limits = { v_max = 6.04, w_max = 6.04 }
-        lane_half_width = 0.2
-        noise_std = [0.003, 0.003, 0.002]
-        disturbance = [0.1, -0.2]
-        [[scenarios]]
-        id = "ellipse"
-        reference = { kind = "ellipse" }
-        x0 = [1.1, 0.2, 0.0]
-        [[controllers]]
-        id = "lqr"
-        kind = "lqr"
-        [[controllers]]
-        id = "lqr_20hz"
-        kind = "lqr"
-        trigger = { kind = "periodic", rate_hz = 20 }
-        [[controllers]]
-        id = "policy"
-        kind = "policy"
-        policy = "lqr_law:lqr_law"
-        policy_params = {}
-        [[controllers]]
-        id = "policy_20hz"
-        kind = "policy"
-        policy = "lqr_law:lqr_law"
-        policy_params = { knots = 128 }
-        trigger = { kind = "periodic", rate_hz = 20 }
-    """))
+    scenarios = '[[scenarios]]\nid = "ellipse"\nreference = { kind = "ellipse" }\nx0 = [1.1, 0.2, 0.0]\n'
+    defaults = "lane_half_width = 0.2\nnoise_std = [0.003, 0.003, 0.002]\ndisturbance = [0.1, -0.2]\n"
+    (tmp_path / "s.toml").write_text(suite_toml("policy_vs_lqr", scenarios, seeds=2, horizon=1.0, defaults=defaults)
+                                     + POLICY_ROWS)  # suite_toml's rows: lqr, lqr_20hz
     records = run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1)
     rows = {(r["controller_id"], r["seed"]): r for r in records}
     assert {r["status"] for r in records} == {"ok"}
