@@ -1,12 +1,16 @@
 """examples/policy_benchmark.py runs end to end (tiny: 2 rollouts, 0.5 s runs) and its fitted policy tracks
 like the lqr it was fitted on."""
 
+import os
 import sys
 from pathlib import Path
 
 import pytest
 
-pytest.importorskip("gymnasium", reason='the gym extra is not installed: pip install -e ".[gym]"')
+if os.environ.get("CI"):
+    import gymnasium  # noqa: F401  (the extra is part of CI's install: fail loudly, never skip there)
+else:
+    pytest.importorskip("gymnasium", reason='the gym extra is not installed: pip install -e ".[gym]"')
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 sys.path.insert(0, str(EXAMPLES))
 
