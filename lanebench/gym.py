@@ -39,7 +39,7 @@ from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Problem
 from lanebench.controllers.policy import OBSERVATION, observe, to_input
 from lanebench.plants import Scenario
-from lanebench.plants.errors import ConfigError, check_number
+from lanebench.plants.errors import ConfigError, check_keys, check_number
 
 ENV_ID = "lanebench/LaneFollowing-v0"
 COSTS = ("J_quad", "J_paper")
@@ -113,16 +113,15 @@ class LaneEnv(gymnasium.Env):
         lim = sc.limits
         box = (-np.ones(2), np.ones(2)) if normalize_actions else (lim.lower, lim.upper)
         self.action_space = gymnasium.spaces.Box(*box, dtype=np.float64)
-        self._x0 = sc.x0
         self._k = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         sc = self.scenario
         self.episode_seed = seed if seed is not None else int(self.np_random.integers(2 ** 32))
-        x0 = sc.x0
-        if options and "x0" in options:
-            x0 = dataclasses.replace(sc, x0=tuple(options["x0"])).x0  # validated (finite, in the lane)
+        options = options or {}
+        check_keys(options, ["x0"], "options.", "LaneEnv.reset")
+        x0 = dataclasses.replace(sc, x0=options["x0"]).x0 if "x0" in options else sc.x0  # validated: finite, in the lane
         N = sc.steps
         noisy = any(s > 0 for s in sc.noise_std)
         self._noise = (np.random.default_rng([self.episode_seed, NOISE_STREAM]).standard_normal((N + 1, 3))

@@ -173,6 +173,8 @@ def test_reset_x0_option_is_validated_like_a_scenario():
     assert info["state"].tolist() == [1.3, 0.0, math.pi / 2]
     with pytest.raises(ConfigError, match="outside the lane"):
         env.reset(options={"x0": (3.0, 0.0, 0.0)})
+    with pytest.raises(ConfigError, match="did you mean 'x0'"):
+        env.reset(options={"x_0": (1.3, 0.0, 0.0)})
 
 
 def test_importing_lanebench_never_imports_gymnasium():
