@@ -50,10 +50,12 @@ def main() -> None:
     for frame_skip in (1, 50):
         env = LaneEnv("paper", frame_skip=frame_skip, terminate_on_exit=False)
         wall, steps = best(lambda: episode(env), args.repeat)
-        trigger = {"kind": "every_step"} if frame_skip == 1 else {"kind": "periodic", "rate_hz": 1 / (frame_skip * 1e-3)}
-        ref, _ = best(lambda: simulate(controllers.make("policy", policy=law, trigger=trigger), env.scenario), args.repeat)
-        print(f"frame_skip {frame_skip:>2}: episode {wall:.2f} s ({steps} agent steps, {1e6 * wall / steps:.0f} us each); "
-              f"simulate of the same policy row {ref:.2f} s; ratio {wall / ref:.2f}")
+        rate = 1 / (frame_skip * env.scenario.dt)
+        trigger = {"kind": "every_step"} if frame_skip == 1 else {"kind": "periodic", "rate_hz": rate}
+        row = lambda: simulate(controllers.make("policy", policy=law, trigger=trigger), env.scenario)  # noqa: E731
+        ref, _ = best(row, args.repeat)
+        print(f"frame_skip {frame_skip:>2}: episode {wall:.2f} s ({steps} agent steps, {1e6 * wall / steps:.0f} us "
+              f"each); simulate of the same policy row {ref:.2f} s; ratio {wall / ref:.2f}")
 
 
 if __name__ == "__main__":

@@ -121,7 +121,7 @@ class LaneEnv(gymnasium.Env):
         self.episode_seed = seed if seed is not None else int(self.np_random.integers(2 ** 32))
         options = options or {}
         check_keys(options, ["x0"], "options.", "LaneEnv.reset")
-        x0 = dataclasses.replace(sc, x0=options["x0"]).x0 if "x0" in options else sc.x0  # validated: finite, in the lane
+        x0 = dataclasses.replace(sc, x0=options["x0"]).x0 if "x0" in options else sc.x0  # checked like x0 is
         N = sc.steps
         noisy = any(s > 0 for s in sc.noise_std)
         self._noise = (np.random.default_rng([self.episode_seed, NOISE_STREAM]).standard_normal((N + 1, 3))

@@ -25,5 +25,6 @@ def test_example_fits_and_benchmarks_the_policy(tmp_path, capsys):
     assert set(summary["status"]) == {"ok"} and len(summary) == 5 * (1 + 6)  # 5 rows: paper once, 6 random starts
     for row in ("lqr", "lqr_20hz"):  # the fit is close to lqr's law: the same cost to 1 %
         fitted = "fitted" + row[3:]
-        assert summary.loc[("paper", fitted), "J_quad"] == pytest.approx(summary.loc[("paper", row), "J_quad"], rel=1e-2)
+        lqr_cost = summary.loc[("paper", row), "J_quad"]
+        assert summary.loc[("paper", fitted), "J_quad"] == pytest.approx(lqr_cost, rel=1e-2)
     assert "| paper | fitted_20hz |" in capsys.readouterr().out
