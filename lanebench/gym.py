@@ -22,7 +22,8 @@ at that state, mid-frame); ``truncated``: the horizon is reached.
 ``reset(seed=s)`` runs the episode that ``simulate(controller, scenario, seed=s)`` runs (the same noise);
 ``reset()`` without a seed draws the episode's seed from the env's generator (seeded by the last
 ``reset(seed=...)``); ``info["seed"]`` is the episode's seed. ``options={"x0": (x, y, theta)}``
-starts the episode elsewhere (validated as a scenario's x0). No render modes.
+starts the episode elsewhere (validated as a scenario's x0). ``render_mode="rgb_array"``: the path so far
+in the lane as an image.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class LaneEnv(gymnasium.Env):
     normalize_actions: actions in [-1, 1]^2, mapped affinely onto the actuator box.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, scenario: Scenario | dict | str | None = None, *, scenario_id: str | None = None,
                  frame_skip: int = 1, cost: str = "J_quad", outside_penalty: float = 0.0,
@@ -90,8 +91,8 @@ class LaneEnv(gymnasium.Env):
         for name, flag in (("terminate_on_exit", terminate_on_exit), ("normalize_actions", normalize_actions)):
             if not isinstance(flag, bool):
                 raise ConfigError(name, flag, "must be true or false")
-        if render_mode is not None:
-            raise ConfigError("render_mode", render_mode, "must be None: LaneEnv has no render modes")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ConfigError("render_mode", render_mode, 'must be None or "rgb_array"')
         latency = sc.latency_steps
         if latency is None:
             raise ConfigError("latency", sc.latency, 'has no compute time to measure here: use "none" or fixed_ms')
@@ -101,7 +102,8 @@ class LaneEnv(gymnasium.Env):
         self.frame_skip, self.cost, self.latency = frame_skip, cost, latency
         self.outside_penalty, self.exit_penalty = float(outside_penalty), float(exit_penalty)
         self.terminate_on_exit, self.normalize_actions = terminate_on_exit, normalize_actions
-        self.render_mode = None
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": 1.0 / (frame_skip * sc.dt)}  # agent steps per second
         self.problem = Problem.from_scenario(sc)
 
         inf, r_hw, period = np.inf, sc.lane_half_width, sc.reference.period
@@ -221,6 +223,23 @@ class LaneEnv(gymnasium.Env):
         k = self._k
         return {"t": k * self.scenario.dt, "seed": self.episode_seed, "state": np.array(self._states[k]),
                 "lane_margin": self._margins[k], "plant_steps": steps}
+
+    def render(self):
+        """With render_mode ``rgb_array``: the path so far in the lane (``lanebench plot``'s Fig. 2) as an
+        (H, W, 3) uint8 image; about 0.25 s a frame (matplotlib, imported here only); None without a mode."""
+        if self.render_mode is None:
+            return None
+        from lanebench.compare import plots
+
+        trace = self.trace()
+        record = {"scenario": self.scenario.to_spec(), "scenario_id": "LaneEnv", "controller_id": "agent",
+                  "seed": self.episode_seed}
+        with plots.Look().context():
+            fig = plots.trajectory_figure(record, {"t": trace.t, "x": trace.x})
+            fig.canvas.draw()
+            image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        plots.plt.close(fig)
+        return image
 
     def trace(self) -> Trace:
         """The episode so far as an engine Trace (``compare.metrics`` gives its table row; no timings)."""

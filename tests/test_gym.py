@@ -167,6 +167,15 @@ def test_bad_arguments_are_refused_naming_the_field(kwargs, field):
     assert info.value.field == field
 
 
+def test_rgb_array_render_draws_the_path_so_far():
+    env = LaneEnv(scenario(), frame_skip=50, render_mode="rgb_array")
+    obs, _ = env.reset(seed=0)
+    assert LaneEnv(scenario(), frame_skip=50).render() is None
+    env.step(obs[5:7])
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3 and image.std() > 0
+
+
 def test_reset_x0_option_is_validated_like_a_scenario():
     env = LaneEnv(scenario(), frame_skip=50)
     obs, info = env.reset(seed=0, options={"x0": (1.3, 0.0, math.pi / 2)})
