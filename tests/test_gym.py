@@ -139,7 +139,7 @@ def test_check_env_passes(normalize):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
-    advice = ("infinity", "symmetric and normalized", "render modes")  # unbounded errors; the physical box
+    advice = ("infinity", "symmetric and normalized")  # unbounded observation entries; the physical box
     unexpected = [str(w.message) for w in caught if not any(a in str(w.message) for a in advice)]
     assert unexpected == []
     assert normalize == all("symmetric and normalized" not in str(w.message) for w in caught)
