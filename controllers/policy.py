@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 
 from lanebench.controllers.base import Controller, Problem
-from lanebench.controllers.registry import import_path, is_path, register
+from lanebench.controllers.registry import import_object, is_path, register
 from lanebench.plants import Limits
 from lanebench.plants.errors import ConfigError
 from lanebench.plants.frames import frame_error
@@ -70,7 +70,7 @@ def load_policy(policy, params: dict | None):
         if not is_path(policy):
             raise ConfigError("policy", policy, 'must be an import path "package.module:function" or a callable')
         try:
-            target = import_path(policy)
+            target = import_object(policy)
         except Exception as exc:
             raise ConfigError("policy", policy, f"cannot be imported: {type(exc).__name__}: {exc}") from None
     if not callable(target):
@@ -118,7 +118,7 @@ class Policy(Controller):
         """This class and the policy's own code (its function or class), so that editing it reruns the runs."""
         target = self.config.policy
         if isinstance(target, str):
-            target = import_path(target)
+            target = import_object(target)
         if not isinstance(target, (type, types.FunctionType)):
             target = type(target)  # a callable instance: its class's module is its code
         return (type(self), target)

@@ -33,6 +33,7 @@ _BUILTINS = {
     "et_adp": "lanebench.controllers.et_adp:EtADP",
     "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
     "policy": "lanebench.controllers.policy:Policy",
+    "iosystem": "lanebench.controllers.iosystem:IOSystem",
 }
 _REGISTERED: dict[str, type] = {}
 _OVERRIDES: set[str] = set()  # names registered with override=True
@@ -54,8 +55,8 @@ def is_path(kind: str) -> bool:
     return bool(_PATH.match(kind))
 
 
-def import_path(path: str):
-    """The object at the import path ``"package.module:attr"`` (attr may be dotted); raises what the import raises."""
+def import_object(path: str):
+    """The object at ``"package.module:attr.sub"``: the module imported, then the attributes looked up."""
     module, _, attr = path.partition(":")
     obj = importlib.import_module(module)
     for part in attr.split("."):
@@ -78,7 +79,7 @@ class Entry:
         cls = self.target
         if isinstance(cls, str):
             try:
-                cls = import_path(cls)
+                cls = import_object(cls)
             except Exception as exc:
                 self.error = f"{type(exc).__name__}: {exc}"
                 raise PluginError(f"controller {self.name!r} ({self.source}, {self.target}) failed to load: "
