@@ -29,6 +29,7 @@ _BUILTINS = {
     "nmpc": "lanebench.controllers.nmpc:NMPC",
     "et_adp": "lanebench.controllers.et_adp:EtADP",
     "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
+    "policy": "lanebench.controllers.policy:Policy",
     "iosystem": "lanebench.controllers.iosystem:IOSystem",
 }
 _REGISTERED: dict[str, type] = {}
