@@ -18,7 +18,7 @@ An update at time t returns y = h(t, x_c(t), u_c(t)); under a sparser trigger th
 every step between updates (a continuous controller whose output is sampled and held).
 
 In a suite, ``system = "module:name"`` names a system, or a function that returns one and is called with
-the row's ``args`` table as keyword arguments; the module is imported like a ``kind = "module:Class"``
+the row's ``system_params`` table as keyword arguments; the module is imported like a ``kind = "module:Class"``
 row's (sys.path, then the suite file's folder). That module's file enters each run's code fingerprint.
 """
 
@@ -39,9 +39,9 @@ from lanebench.plants.frames import frame_error
 INPUTS = {"error": 3, "state": 8}  # number of C's inputs for each input convention
 
 
-def load_system(system, args: dict):
+def load_system(system, params: dict):
     """C from a config: a python-control system as given, or the one ``"module:name"`` names (a system or a
-    function called with ``args``). Raises ConfigError naming ``system`` (or ``args``) and the reason."""
+    function called with ``params``). Raises ConfigError naming ``system`` (or ``system_params``) and the reason."""
     import control  # here: importing it costs ~1 s, and `lanebench list` loads this module
 
     if isinstance(system, str):
@@ -53,16 +53,18 @@ def load_system(system, args: dict):
         except Exception as exc:
             raise ConfigError("system", system, f"cannot be loaded: {_first_line(exc)}") from None
         if isinstance(target, control.InputOutputSystem):
-            if args:
-                raise ConfigError("args", args, f"{system} is a system, not a function: it takes no args")
+            if params:
+                raise ConfigError("system_params", params, f"{system} is a system, not a function: it takes no "
+                                  "parameters")
         elif callable(target):
             try:
-                target = target(**args)
+                target = target(**params)
             except Exception as exc:
                 raise ConfigError("system", system, f"raised {_first_line(exc)}") from None
         system = target
-    elif args:
-        raise ConfigError("args", args, "only a system named by a \"module:name\" function takes args")
+    elif params:
+        raise ConfigError("system_params", params, "only a system named by a \"module:name\" function takes "
+                          "parameters")
     if isinstance(system, control.TransferFunction):
         system = realise(system)
     if not isinstance(system, control.InputOutputSystem):
@@ -100,11 +102,11 @@ class IOSystem(Controller):
     @dataclass(frozen=True)
     class Config:
         """system: "module:name" of a system or of a function returning one (from Python, also the system
-        itself); args: keyword arguments of that function; inputs: "error" (e, 3) or "state" (state,
+        itself); system_params: keyword arguments of that function; inputs: "error" (e, 3) or "state" (state,
         reference, feedforward: 8); feedforward: add u_ss(t) to C's output; x0: C's initial state (empty: zeros)."""
 
         system: object
-        args: dict = field(default_factory=dict)
+        system_params: dict = field(default_factory=dict)
         inputs: Literal["error", "state"] = "error"
         feedforward: bool = True
         x0: tuple[float, ...] = ()
@@ -121,7 +123,7 @@ class IOSystem(Controller):
     @functools.cached_property
     def sys(self):
         """C, loaded from the config on first use (the default trigger, in ``__init__``, reads its sample time)."""
-        return load_system(self.config.system, self.config.args)
+        return load_system(self.config.system, self.config.system_params)
 
     @property
     def period(self) -> float:

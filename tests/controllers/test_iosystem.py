@@ -102,7 +102,7 @@ x0 = [1.1, 0.2, 0.0]
 RATE_20HZ = 'trigger = { kind = "periodic", rate_hz = 20 }'
 PAIRS = {  # iosystem row -> (its keys, the built-in row it reproduces, that row's keys)
     "pc_lqr": ('system = "pc_systems:scheduled_lqr"', "lqr", ""),
-    "pc_lqr_20hz": (f'system = "pc_systems:scheduled_lqr"\nargs = {{ reference = {{ kind = "ellipse" }} }}\n{RATE_20HZ}',
+    "pc_lqr_20hz": (f'system = "pc_systems:scheduled_lqr"\nsystem_params = {{ reference = {{ kind = "ellipse" }} }}\n{RATE_20HZ}',
                     "lqr_20hz", RATE_20HZ),
     "pc_state_lqr": ('system = "pc_systems:state_lqr"\ninputs = "state"\nfeedforward = false', "lqr", ""),
 }
@@ -154,7 +154,7 @@ def test_a_first_order_lag_state_follows_its_closed_form():
     np.testing.assert_allclose(trace.u_cmd, ff - xc[:-1] @ K_FROZEN.T, atol=1e-9)  # u = u_ss - K x_c at each step
     assert ctrl.diagnostics()["final_state_norm"] == pytest.approx(np.linalg.norm(xc[-1]), abs=1e-9)
     # the same system as a suite row: x0 from the row, the state reset at every run
-    again = controllers.make("iosystem", system="pc_systems:lagged_lqr", args={"tau": tau}, x0=list(x0))
+    again = controllers.make("iosystem", system="pc_systems:lagged_lqr", system_params={"tau": tau}, x0=list(x0))
     assert np.array_equal(simulate(again, SCENARIO).u_cmd, trace.u_cmd)
 
 
@@ -217,9 +217,9 @@ def test_the_system_module_is_part_of_the_code_fingerprint():
     ('system = "pc_systems:raises"', "system", "raised RuntimeError: no controller today"),
     ('system = "pc_systems:ELLIPSE"', "system", "is not a python-control system"),
     ('system = "pc_systems:TWO_INPUTS"', "system", "has 2 inputs and 2 outputs"),
-    ('system = "pc_systems:TWO_INPUTS"\nargs = { k = 1 }', "args", "is a system, not a function"),
+    ('system = "pc_systems:TWO_INPUTS"\nsystem_params = { k = 1 }', "system_params", "is a system, not a function"),
     ('system = "pc_systems:frozen_lqr"\ninputs = "state"', "system", 'inputs = "state" needs 8 inputs'),
-    ('system = "pc_systems:lagged_lqr"\nargs = { tau = 0.1 }\nx0 = [0.0]', "x0", "must have one entry per state of the system (3)"),
+    ('system = "pc_systems:lagged_lqr"\nsystem_params = { tau = 0.1 }\nx0 = [0.0]', "x0", "must have one entry per state of the system (3)"),
     ('system = "pc_systems:lagged_lqr"', "system", "raised TypeError"),
     ('inputs = "error"', "system", "required"),
 ])
