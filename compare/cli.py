@@ -12,7 +12,7 @@ import shutil
 import sys
 import tempfile
 import warnings
-from dataclasses import fields
+from dataclasses import MISSING, fields
 from pathlib import Path
 
 from lanebench import __version__
@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
                      "or in the suite file's folder; repeatable")
     run.add_argument("--allow-large", action="store_true", help=LARGE_HELP)
     run.add_argument("--mix", action="store_true", help="allow the results folder to hold another suite's runs")
+    run.add_argument("--traces", metavar="LEVEL", help="what to store of each run's trace: full (every step), "
+                     "decimated (every 10 ms, the worst-margin and first-violation steps, every update flag) or "
+                     "none; overrides the suite's traces key (default: decimated). Metrics are the same for all")
 
     sub.add_parser("list", help="controllers (with source and status), references and shipped suites")
 
@@ -170,14 +173,15 @@ def cmd_run(args) -> int:
         raise LanebenchError(f"--seeds: must be at least 1, got {args.seeds}")
     if args.dask is not None and not dask_available():
         raise LanebenchError(f"--dask: {DASK_INSTALL_HINT}")
-    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports), allow_large=args.allow_large)
+    suite = load_suite(args.suite, seeds=args.seeds, imports=tuple(args.imports), allow_large=args.allow_large,
+                       traces=args.traces)
     select(suite.runs(), args.only)  # an unknown --only id fails before anything is written
     out = _results_folder(args.out, Path("lanebench-results") / suite.name, suite.work, args.allow_large)
     with folder_lock(out, f"lanebench run {args.suite}"):  # before invocation.json is written
         if not args.mix:
             check_mixing(out, suite.name)
         record_invocation(out, suite.path, seeds=args.seeds, only=args.only, fresh=args.fresh, imports=args.imports,
-                          mix=args.mix)
+                          mix=args.mix, traces=args.traces)
         records = _interruptible(out, lambda bar: run_suite(
             suite, out, jobs=args.jobs, only=args.only, fresh=args.fresh, progress=bar, dask=args.dask,
             notify=lambda line: print(f"lanebench: {line}", file=sys.stderr), mix=args.mix))
@@ -226,17 +230,20 @@ def cmd_falsify(args) -> int:
 def cmd_list(args) -> int:
     from lanebench import controllers
     from lanebench.compare.suite import shipped_suites
-    from lanebench.plants import REFERENCES
+    from lanebench.plants import reference_kinds
 
     entries = sorted(controllers.available(check=True).items())
-    width = max(len(entry.source) for _, entry in entries)
+    kinds = reference_kinds(check=True)
+    width = max(len(entry.source) for entry in [*dict(entries).values(), *kinds.values()])
     print("controllers:")
     for name, entry in entries:
         print(f"  {name:<16} {entry.source:<{width}}  {entry.status}")
     print("references:")
-    for kind, cls in REFERENCES.items():
-        params = ", ".join(f"{f.name}={f.default}" for f in fields(cls))
-        print(f"  {kind:<16} {params}")
+    for kind, entry in kinds.items():
+        params = "" if entry.error else "  " + ", ".join(
+            f"{f.name}={f.default}" if f.default is not MISSING else f"{f.name} (required)"
+            for f in sorted(fields(entry.target), key=lambda f: f.default is not MISSING))
+        print(f"  {kind:<16} {entry.source:<{width}}  {entry.status}{params}")
     print("suites:")
     for name, path in sorted(shipped_suites().items()):
         print(f"  {name:<16} {path}")

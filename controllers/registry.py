@@ -14,16 +14,13 @@ A kind ``"package.module:Class"`` names a class by its import path, without regi
 
 from __future__ import annotations
 
-import functools
-import importlib
 import re
-import sys
 import traceback
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 
 from lanebench.controllers.base import Controller, own_name
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
+from lanebench.plants.plugins import group_entry_points, import_object, is_path
 
 ENTRY_POINT_GROUP = "lanebench.controllers"
 
@@ -32,12 +29,12 @@ _BUILTINS = {
     "nmpc": "lanebench.controllers.nmpc:NMPC",
     "et_adp": "lanebench.controllers.et_adp:EtADP",
     "cbf_qp": "lanebench.controllers.cbf_qp:CBFQP",
+    "policy": "lanebench.controllers.policy:Policy",
     "iosystem": "lanebench.controllers.iosystem:IOSystem",
 }
 _REGISTERED: dict[str, type] = {}
 _OVERRIDES: set[str] = set()  # names registered with override=True
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
-_PATH = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
 
 
 class PluginError(LanebenchError, ImportError):
@@ -47,20 +44,6 @@ class PluginError(LanebenchError, ImportError):
 def _path(target: str | type) -> str:
     """``module:Class`` of a class, or the target string itself."""
     return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
-
-
-def is_path(kind: str) -> bool:
-    """Whether ``kind`` is a ``package.module:Class`` import path rather than a registry name."""
-    return bool(_PATH.match(kind))
-
-
-def import_object(path: str):
-    """The object at ``"package.module:attr.sub"``: the module imported, then the attributes looked up."""
-    module, _, attr = path.partition(":")
-    obj = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
 
 
 @dataclass
@@ -107,12 +90,6 @@ class Entry:
         return "ok" if self.error is None else f"broken: {self.error}"
 
 
-@functools.lru_cache(maxsize=4)
-def _entry_points(search_path: tuple[str, ...]):
-    """The group's entry points, scanned once per sys.path (a scan costs several ms)."""
-    return entry_points(group=ENTRY_POINT_GROUP)
-
-
 def _claims() -> dict[str, list[Entry]]:
     """Every claim on every name: built-ins, then entry points, then ``@register``; one per class."""
     claims: dict[str, list[Entry]] = {}
@@ -124,7 +101,7 @@ def _claims() -> dict[str, list[Entry]]:
 
     for name, target in _BUILTINS.items():
         add(Entry(name, "builtin", target))
-    for ep in _entry_points(tuple(sys.path)):
+    for ep in group_entry_points(ENTRY_POINT_GROUP):
         dist = ep.dist.name if ep.dist is not None else "?"
         bad = None if _SNAKE.match(ep.name) else "the entry-point name must be snake_case"
         add(Entry(ep.name, f"plugin:{dist}", ep.value, bad))
