@@ -11,7 +11,7 @@ from lanebench.compare.testing import ConformanceError, check_controller
 from lanebench.controllers.registry import _BUILTINS
 
 NAMES = sorted(_BUILTINS) + ["kanayama"]
-PARAMS = {"iosystem": {"system": "pc_systems:lagged_lqr", "args": {"tau": 0.05}},  # tests/controllers/pc_systems.py
+PARAMS = {"iosystem": {"system": "pc_systems:lagged_lqr", "system_params": {"tau": 0.05}},  # tests/controllers/pc_systems.py
           "policy": {"policy": "lanebench.controllers.policy:feedforward"}}  # their required fields
 
 
