@@ -91,8 +91,8 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
     pending, missed, misses = None, False, 0  # (ready step, input) of the request in flight
     due_time, due_calls = 0.0, 0
     status, message = "ok", ""
-    vc = wc = 0.0
-    held = (0.0, 0.0)
+    held = (0.0, 0.0)  # before the first input acts; through the box like every held input
+    vc, wc = lim.clip(*held)
     k = 0
     try:
         controller.reset(Problem.from_scenario(scenario), seed=seed)

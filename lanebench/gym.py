@@ -135,7 +135,8 @@ class LaneEnv(gymnasium.Env):
         self._cmd = []  # the held command of every step (zero before the first arrives)
         self._boxed = []  # the boxed input of every step, for the plant's input delay
         self._requested, self._applied = [], []
-        self._held, self._vc, self._wc = (0.0, 0.0), 0.0, 0.0
+        self._held = (0.0, 0.0)
+        self._vc, self._wc = self.scenario.limits.clip(*self._held)
         self._pending = None  # (ready step, input) of the action in flight
         self._ended = False
         return self._observation(), self._info(0)

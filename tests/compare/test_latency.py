@@ -90,3 +90,14 @@ def test_latency_enters_the_spec_only_when_set():
     spec = scenario({"fixed_ms": 5}).to_spec()
     assert spec["latency"] == {"fixed_ms": 5.0}
     assert Scenario.from_spec(spec) == scenario({"fixed_ms": 5})
+
+
+def test_before_the_first_input_acts_the_plant_gets_the_boxed_zero_the_trace_records():
+    """A box that excludes 0 (v >= 0.5): while the first request is in flight the plant moves at v_min,
+    as the trace's boxed input says (straight ahead from x0 at 0.5 m/s, closed form)."""
+    base = scenario({"fixed_ms": 4})
+    boxed = Scenario(reference=base.reference, lane_half_width=0.3, x0=base.x0, limits=Limits(0.5, 20.0, -3.0, 3.0),
+                     horizon=base.horizon, dt=base.dt, latency={"fixed_ms": 4})
+    tr = simulate(periodic_every(3), boxed, seed=0)
+    assert tr.u[:4].tolist() == [[0.5, 0.0]] * 4
+    np.testing.assert_allclose(tr.x[4], [1.0, 0.5 * 4e-3, math.pi / 2], rtol=0, atol=1e-15)
