@@ -27,8 +27,9 @@ import lanebench
 from lanebench.compare.metrics import metrics
 from lanebench.compare.provenance import fingerprint, provenance, stale_reason
 from lanebench.compare.simulate import simulate
-from lanebench.compare.store import (finished_records, folder_lock, forget, less_trace, read_runs,
-                                     remove_stale_temporaries, stored_level, write_run, write_summary)
+from lanebench.compare.store import (encode_run, finished_records, folder_lock, forget, less_trace, read_runs,
+                                     remove_stale_temporaries, store_encoded, stored_level, write_run,
+                                     write_summary)
 from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_controller
 from lanebench.plants import Scenario
 from lanebench.plants.errors import LanebenchError
@@ -64,6 +65,11 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
         record.update(status=trace.status, message=trace.message, metrics=metrics(trace, scenario),
                       diagnostics=trace.diagnostics)
     return record, trace
+
+
+def encoded_run(spec: RunSpec, code: dict | None = None) -> tuple[dict, bytes | None]:
+    """Run one spec and encode it for storage (``store.encode_run``): what a Dask worker sends back."""
+    return encode_run(*run_one(spec, code))
 
 
 def execute(spec: RunSpec, out: Path | None = None, code: dict | None = None) -> dict:
@@ -386,7 +392,8 @@ def _dask_client(address: str, jobs: int | None):
 
 
 def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], None], code: dict) -> None:
-    """Workers return (record, trace); this process stores each as it arrives and drops it, and keeps
+    """Workers return each run encoded for storage (``store.encode_run``: the record and the trace file's
+    bytes at the run's trace level, not the full trace); this process stores each as it arrives and keeps
     IN_FLIGHT_PER_WORKER runs per worker thread submitted (counted again as runs finish: workers may join
     a remote scheduler), so the client's and the scheduler's memory stay flat however many runs there are."""
     from distributed import as_completed
@@ -394,7 +401,7 @@ def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], Non
     specs, in_flight, arrived = iter(todo), set(), as_completed()
 
     def submit(spec):
-        fut = client.submit(run_one, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
+        fut = client.submit(encoded_run, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
         arrived.add(fut)
         return fut
 
@@ -404,9 +411,9 @@ def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], Non
     refill()
     try:
         for fut in arrived:
-            record, trace = fut.result()
+            record, data = fut.result()
             in_flight.discard(fut)
-            write_run(out, record, trace)
+            store_encoded(out, record, data)
             fut.release()
             finished()
             refill()

@@ -219,24 +219,37 @@ def trace_arrays(trace, level: str, record: dict) -> dict[str, np.ndarray]:
                     float(m["first_violation"]))
 
 
-def write_run(out: Path, record: dict, trace=None) -> None:
-    """Store one run: its trace at the level ``record["traces"]`` asks for (default full; none without a
-    trace) first, then the record that marks it finished, with ``traces`` the level stored and, when a
-    file was written, its size ``trace_bytes`` and SHA-256 ``trace_sha256``."""
+def encode_run(record: dict, trace=None) -> tuple[dict, bytes | None]:
+    """What ``write_run`` stores for one run, without writing it (a Dask worker sends this, not the full
+    trace): the record with ``traces`` the level stored and, with a trace file, its size ``trace_bytes``
+    and SHA-256 ``trace_sha256``; and that file's bytes (None at level none)."""
     run_id = record["run_id"]
     level = record.get("traces", "full") if trace is not None else "none"
     if level not in TRACE_LEVELS:
         raise LanebenchError(f"run {run_id}: traces = {level!r} is not one of {', '.join(TRACE_LEVELS)}")
     record = {k: v for k, v in record.items() if k not in ("trace_bytes", "trace_sha256")} | {"traces": level}
     if level == "none":
-        trace_path(out, run_id).unlink(missing_ok=True)  # an earlier run's file would have no checksum
+        return record, None
+    buf = io.BytesIO()
+    (np.savez_compressed if level in COMPRESSED else np.savez)(buf, **trace_arrays(trace, level, record))
+    data = buf.getvalue()
+    return record | {"trace_bytes": len(data), "trace_sha256": hashlib.sha256(data).hexdigest()}, data
+
+
+def store_encoded(out: Path, record: dict, data: bytes | None) -> None:
+    """Store an ``encode_run`` result: the trace file first (or remove an earlier run's, which would have
+    no checksum), then the record that marks the run finished."""
+    if data is None:
+        trace_path(out, record["run_id"]).unlink(missing_ok=True)
     else:
-        buf = io.BytesIO()
-        (np.savez_compressed if level in COMPRESSED else np.savez)(buf, **trace_arrays(trace, level, record))
-        data = buf.getvalue()
-        atomic_write(trace_path(out, run_id), data)
-        record |= {"trace_bytes": len(data), "trace_sha256": hashlib.sha256(data).hexdigest()}
-    atomic_write(run_path(out, run_id), json_bytes(record))
+        atomic_write(trace_path(out, record["run_id"]), data)
+    atomic_write(run_path(out, record["run_id"]), json_bytes(record))
+
+
+def write_run(out: Path, record: dict, trace=None) -> None:
+    """Store one run: its trace at the level ``record["traces"]`` asks for (default full; none without a
+    trace) first, then the record that marks it finished (``encode_run``)."""
+    store_encoded(out, *encode_run(record, trace))
 
 
 def _parse_record(path: Path) -> dict:

@@ -51,8 +51,8 @@ def test_pool_keeps_a_bounded_window_and_runs_everything(monkeypatch):
 def test_dask_keeps_a_bounded_window_and_runs_everything(monkeypatch, tmp_path):
     distributed = pytest.importorskip("distributed")
     written, count = [], Counter()
-    monkeypatch.setattr(runner, "run_one", lambda spec, code: ({"run_id": spec.run_id}, None))
-    monkeypatch.setattr(runner, "write_run", lambda out, record, trace: written.append(record["run_id"]))
+    monkeypatch.setattr(runner, "encoded_run", lambda spec, code: ({"run_id": spec.run_id}, None))
+    monkeypatch.setattr(runner, "store_encoded", lambda out, record, data: written.append(record["run_id"]))
     with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=":0") as client:
         real_submit = client.submit
 
