@@ -82,13 +82,13 @@ def part_mix(tmp: Path, draws: int) -> None:
         by_pair[spec.controller_id, spec.scenario_id].append(spec)
     print(f"## mix: robustness.toml, {draws} timed runs per (row, reference) after one warm-up; load {load()}")
     for specs in by_pair.values():  # warm-up: the first run of a row on a reference fills the caches
-        record, trace = run_one(specs[0], code[specs[0].controller_id])
+        record, trace = run_one(specs[0], code[specs[0].controller_id, specs[0].scenario_id])
         write_run(tmp, record, trace)
     rows = defaultdict(list)  # controller id -> [(run CPU, store CPU, status)]
     for (row, _), specs in by_pair.items():
         for spec in specs[1:1 + draws]:
             c0 = time.process_time()
-            record, trace = run_one(spec, code[row])
+            record, trace = run_one(spec, code[row, spec.scenario_id])
             c1 = time.process_time()
             write_run(tmp, record, trace)
             rows[row].append((c1 - c0, time.process_time() - c1, record["status"]))

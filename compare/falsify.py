@@ -226,7 +226,7 @@ def _evaluator(suite: Suite, box: SearchBox, controller_id: str, controller: dic
         for spec in specs:
             record = read_record(out, spec.run_id)
             if (record is None or record.get("status") == "error"
-                    or stale_because(record.get("fingerprint"), code[controller_id]) is not None):
+                    or stale_because(record.get("fingerprint"), code[controller_id, box.scenario_id]) is not None):
                 todo.setdefault(spec.run_id, spec)
             else:
                 finished()

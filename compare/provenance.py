@@ -85,10 +85,14 @@ def class_fingerprint(cls: type) -> dict:
             "source_sha256": _sha256(path) if path and Path(path).is_file() else None}
 
 
-def fingerprint(controller) -> dict:
-    """The code fingerprint of a run of ``controller`` (a configured Controller instance)."""
-    return {"lanebench": lanebench_fingerprint(),
+def fingerprint(controller, reference: type | None = None) -> dict:
+    """The code fingerprint of a run of ``controller`` (a configured Controller instance) on a reference of
+    class ``reference``: a plugin reference's class (one not of lanebench) enters it under ``reference``."""
+    code = {"lanebench": lanebench_fingerprint(),
             "controller": [class_fingerprint(cls) for cls in controller.code_classes()]}
+    if reference is not None and not reference.__module__.startswith("lanebench."):
+        code["reference"] = [class_fingerprint(reference)]
+    return code
 
 
 def stale_reason(stored: dict | None, current: dict) -> str | None:
@@ -106,6 +110,8 @@ def stale_reason(stored: dict | None, current: dict) -> str | None:
             return f"{c['distribution']} {before.get('version')} -> {c['version']}"
         if before != c:
             return f"source of {c['class'].partition(':')[0]} changed"
+    if stored.get("reference") != current.get("reference"):
+        return "reference plugin changed"
     old, new = stored.get("lanebench", {}), current["lanebench"]
     if old.get("version") != new["version"]:
         return f"lanebench {old.get('version')} -> {new['version']}"

@@ -32,6 +32,7 @@ from lanebench.compare.store import (encode_run, finished_records, folder_lock, 
                                      write_summary)
 from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_controller
 from lanebench.plants import Scenario
+from lanebench.plants.reference_registry import reference_class
 from lanebench.plants.errors import LanebenchError
 
 
@@ -57,7 +58,7 @@ def run_one(spec: RunSpec, code: dict | None = None) -> tuple[dict, object]:
         for module in spec.imports:  # user modules (--import, kind = "module:Class"): a fresh worker needs them
             importlib.import_module(module)
         controller = build_controller(spec.controller)
-        record["fingerprint"] = code if code is not None else fingerprint(controller)
+        record["fingerprint"] = code if code is not None else fingerprint(controller, type(scenario.reference))
     except Exception:  # e.g. a plugin that broke since the suite was loaded
         record.update(status="error", message=traceback.format_exc(), metrics={}, diagnostics={})
     else:
@@ -136,16 +137,24 @@ def select(runs: list[RunSpec], only: Iterable[str] | None) -> list[RunSpec]:
     return [r for r in runs if {r.controller_id, r.scenario_id, r.run_id} & wanted]
 
 
-def current_code(runs: list[RunSpec]) -> dict[str, dict | None]:
-    """The code fingerprint of each controller row as the code stands now (None: it cannot be built)."""
-    code = {}
+def current_code(runs: list[RunSpec]) -> dict[tuple[str, str], dict | None]:
+    """The code fingerprint of each (controller row, scenario row) as the code stands now (None: the
+    controller or the scenario's reference class cannot be built or found)."""
+    code, built = {}, {}
     for r in runs:
-        if r.controller_id not in code:
-            try:
-                code[r.controller_id] = fingerprint(build_controller(r.controller))
-            except Exception:  # the run will record the failure as its status
-                code[r.controller_id] = None
+        if (r.controller_id, r.scenario_id) in code:
+            continue
+        try:
+            if r.controller_id not in built:
+                built[r.controller_id] = build_controller(r.controller)
+            code[r.controller_id, r.scenario_id] = fingerprint(built[r.controller_id], _reference_class(r))
+        except Exception:  # the run will record the failure as its status
+            code[r.controller_id, r.scenario_id] = None
     return code
+
+
+def _reference_class(spec: RunSpec) -> type:
+    return reference_class(spec.scenario["reference"]["kind"])
 
 
 def stale_because(stored: dict | None, current: dict | None) -> str | None:
@@ -219,7 +228,8 @@ def _run_locked(suite, out, jobs, only, fresh, progress, dask, notify, mix) -> l
     code = current_code(runs)
     done = finished_records(out)
     stale = {r.run_id: reason for r in runs if r.run_id in done
-             and (reason := stale_because(done[r.run_id].get("fingerprint"), code[r.controller_id])) is not None}
+             and (reason := stale_because(done[r.run_id].get("fingerprint"),
+                                          code[r.controller_id, r.scenario_id])) is not None}
     if stale:
         (notify or _warn)(_stale_message(stale))
     thin = {r.run_id: level for r in runs if r.run_id in done and r.run_id not in stale
@@ -277,7 +287,7 @@ def executor(jobs: int | None = None, dask: str | None = None, size: int | None 
 
         def serial(todo, out, finished, code):
             for spec in todo:
-                execute(spec, out, code[spec.controller_id])
+                execute(spec, out, code[spec.controller_id, spec.scenario_id])
                 finished()
         yield serial
     else:
@@ -330,7 +340,7 @@ def _run_pool(pool: ProcessPoolExecutor, todo: list[RunSpec], out: Path, finishe
     specs = iter(todo)
 
     def submit(spec):
-        return pool.submit(execute, spec, out, code[spec.controller_id])
+        return pool.submit(execute, spec, out, code[spec.controller_id, spec.scenario_id])
     pending = set(_refill((), specs, limit, submit))
     try:
         while pending:
@@ -401,7 +411,8 @@ def _run_dask(client, todo: list[RunSpec], out: Path, finished: Callable[[], Non
     specs, in_flight, arrived = iter(todo), set(), as_completed()
 
     def submit(spec):
-        fut = client.submit(encoded_run, spec, code[spec.controller_id], key=f"lanebench-{spec.run_id}", pure=False)
+        fut = client.submit(encoded_run, spec, code[spec.controller_id, spec.scenario_id],
+                            key=f"lanebench-{spec.run_id}", pure=False)
         arrived.add(fut)
         return fut
 

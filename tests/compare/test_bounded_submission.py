@@ -14,7 +14,7 @@ RUNS = 40
 
 
 def specs():
-    return [SimpleNamespace(run_id=f"r{i:03d}", controller_id="c") for i in range(RUNS)]
+    return [SimpleNamespace(run_id=f"r{i:03d}", controller_id="c", scenario_id="s") for i in range(RUNS)]
 
 
 class Counter:
@@ -43,7 +43,7 @@ def test_pool_keeps_a_bounded_window_and_runs_everything(monkeypatch):
             count.submitted_one()
             return real_submit(*args)
         pool = SimpleNamespace(submit=submit)
-        runner._run_pool(pool, specs(), None, count.collected_one, {"c": None}, limit=4)
+        runner._run_pool(pool, specs(), None, count.collected_one, {("c", "s"): None}, limit=4)
     assert sorted(ran) == [s.run_id for s in specs()] and count.collected == RUNS
     assert count.peak == 4  # the window fills, never more
 
@@ -60,7 +60,7 @@ def test_dask_keeps_a_bounded_window_and_runs_everything(monkeypatch, tmp_path):
             count.submitted_one()
             return real_submit(*args, **kwargs)
         client.submit = submit
-        runner._run_dask(client, specs(), tmp_path, count.collected_one, {"c": None})
+        runner._run_dask(client, specs(), tmp_path, count.collected_one, {("c", "s"): None})
     assert sorted(written) == [s.run_id for s in specs()] and count.collected == RUNS
     assert count.peak == runner.IN_FLIGHT_PER_WORKER * 2  # two worker threads
 

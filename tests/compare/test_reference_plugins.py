@@ -178,3 +178,41 @@ def test_a_module_class_kind_names_a_reference_without_registration(tmp_path, mo
         sys.modules.pop("my_refs", None)
     u = ref.feedforwards(np.array([0.0]))  # the egg's own closed form at t = 0: v = w (b + b k), w = a w / (b + b k)
     assert u[0] == pytest.approx([0.5 * 0.7 * 1.3, 1.2 * 0.5 / (0.7 * 1.3)])
+
+
+def test_editing_a_reference_plugin_reruns_its_runs_and_says_why(tmp_path, monkeypatch):
+    """The plugin's module enters the runs' code fingerprint (a built-in reference adds nothing to it)."""
+    from lanebench.compare.runner import run_suite
+    from lanebench.compare.suite import load_suite
+
+    (tmp_path / "my_refs.py").write_text(EGG)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "s.toml").write_text(textwrap.dedent('''
+        [scenario_defaults]
+        lane_half_width = 0.2
+        limits = { v_max = 6.04, w_max = 6.04 }
+        horizon = 0.05
+        [[scenarios]]
+        id = "egg"
+        reference = { kind = "my_refs:Egg" }
+        x0 = [1.0, 0.0, 1.5707963]
+        [[scenarios]]
+        id = "circle"
+        reference = { kind = "circle" }
+        x0 = [1.0, 0.0, 1.5707963]
+        [[controllers]]
+        id = "lqr"
+        kind = "lqr"
+    '''))
+    try:
+        records = run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1)
+        by_scenario = {r["scenario_id"]: r["fingerprint"] for r in records}
+        assert by_scenario["egg"]["reference"][0]["class"] == "my_refs:Egg"
+        assert "reference" not in by_scenario["circle"]
+        (tmp_path / "my_refs.py").write_text(EGG + "\n# edited\n")
+        said = []
+        run_suite(load_suite(str(tmp_path / "s.toml")), tmp_path / "out", jobs=1, notify=said.append)
+        assert said == ["rerunning 1 finished run whose code fingerprint does not match the current code: "
+                        "reference plugin changed (1)"]
+    finally:
+        sys.modules.pop("my_refs", None)
