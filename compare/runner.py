@@ -31,8 +31,7 @@ from lanebench.compare.store import (encode_run, finished_records, folder_lock, 
                                      remove_stale_temporaries, store_encoded, stored_level, write_run,
                                      write_summary)
 from lanebench.compare.suite import RunSpec, Suite, SuiteError, build_controller
-from lanebench.plants import Scenario
-from lanebench.plants.reference_registry import reference_class
+from lanebench.plants import Scenario, reference_class
 from lanebench.plants.errors import LanebenchError
 
 
@@ -147,14 +146,11 @@ def current_code(runs: list[RunSpec]) -> dict[tuple[str, str], dict | None]:
         try:
             if r.controller_id not in built:
                 built[r.controller_id] = build_controller(r.controller)
-            code[r.controller_id, r.scenario_id] = fingerprint(built[r.controller_id], _reference_class(r))
+            code[r.controller_id, r.scenario_id] = fingerprint(built[r.controller_id],
+                                                                reference_class(r.scenario["reference"]["kind"]))
         except Exception:  # the run will record the failure as its status
             code[r.controller_id, r.scenario_id] = None
     return code
-
-
-def _reference_class(spec: RunSpec) -> type:
-    return reference_class(spec.scenario["reference"]["kind"])
 
 
 def stale_because(stored: dict | None, current: dict | None) -> str | None:
