@@ -195,7 +195,7 @@ def main() -> None:
     d, e = replay_filter.diag, replay_every_qp.diag
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
           f"osqp {osqp.__version__}, qpsolvers {qpsolvers.__version__}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC")
-    print(f"load average {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f} at start of output")
+    print(f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())} at start of output")
     print(f"paper scenario, lookahead barrier, {N} updates; filter: {d['skipped']:.0f} skipped "
           f"({d['skipped'] / d['solves']:.1%}), {d['status_solved']:.0f} solved by OSQP, {d['modified']:.0f} modified, "
           f"mean {d['iter_mean']:.1f} OSQP iterations per OSQP call ({e['iter_mean']:.1f} with every QP sent to OSQP)")

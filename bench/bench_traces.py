@@ -12,7 +12,6 @@ record). Prints one table row per (level, compression) and per controller row, a
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import tempfile
 import time
@@ -56,7 +55,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         out = Path(tmp)
         for spec in specs:
-            record, trace = run_one(dataclasses.replace(spec))
+            record, trace = run_one(spec)
             for level, compressed in VARIANTS:
                 results.setdefault((spec.controller_id, level, compressed), []).append(
                     write_cost(out, record, trace, level, compressed, args.repeat))

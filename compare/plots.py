@@ -42,7 +42,7 @@ import pandas as pd  # noqa: E402
 from lanebench.compare.metrics import METRIC  # noqa: E402
 from lanebench.compare.tables import numeric  # noqa: E402
 from lanebench.compare.store import (DamagedRunError, NoTraceError, how_to_trace, load_trace, read_record,  # noqa: E402
-                                     run_ids, run_path, sample_steps, update_flags)
+                                     run_ids, run_path, sample_steps, stored_level, update_flags)
 from lanebench.plants import Scenario  # noqa: E402
 from lanebench.plants.errors import LanebenchError  # noqa: E402
 
@@ -381,11 +381,11 @@ def margin_curves(out: Path, summary: pd.DataFrame) -> tuple[dict[tuple[str, str
         record = read_record(out, row.run_id)
         if record is None:
             continue
-        try:
-            tr = load_trace(out, row.run_id, record)
-        except NoTraceError:
+        if record and stored_level(record) == "none":  # no trace to load (load_trace would say so)
             missing.append(row.run_id)
             continue
+        try:
+            tr = load_trace(out, row.run_id, record)
         except DamagedRunError as exc:  # named and left out of the curves
             warnings.warn(str(exc), stacklevel=2)
             continue

@@ -146,9 +146,10 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
         lines += [f"## Paired comparison against `{baseline}`", "",
                   "Pairs share the initial condition, noise and disturbance. " + stats.paired_note(pairs, baseline),
                   "", render(stats.paired_table(pairs), "md")]
+    runs, found = read_runs(out), invocations(out)
     lines += ["## Figures", ""]
     if not any(p.stem == "margin" for p in figures):
-        bare = [r["run_id"] for r in read_runs(out) if stored_level(r) == "none" and r.get("status") != "error"]
+        bare = [r["run_id"] for r in runs if stored_level(r) == "none" and r.get("status") != "error"]
         lines += [f"No margin figure: it is drawn from stored traces and these {len(bare)} runs were stored without "
                   f"(`traces = \"none\"`); {how_to_trace(out, bare)}.", ""]
     for path in figures:
@@ -157,7 +158,6 @@ def write_report(out: Path, baseline: str | None = None, dest: Path | None = Non
             lines += [f"![{caption}]({rel(path)})", f"*{caption}* ([PDF]({rel(path.with_suffix('.pdf'))}))", ""]
     for folder in (out, out / "falsify"):  # `lanebench falsify` writes into DIR/falsify by default
         lines += falsify.report_lines(folder, dest.parent)
-    runs, found = read_runs(out), invocations(out)
     lines += ["## How to cite", "", *_citation(runs, found), "", "## Provenance", "", *_provenance(runs, found), "",
               "## Reproduce", "", "```sh", *reproduce_commands(out, str(summary["suite"].iloc[0]), found),
               f"lanebench report {shlex.quote(str(out))} --baseline {shlex.quote(baseline)}",
