@@ -78,9 +78,8 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
     gv, gw = scenario.actuator_gain
     delay = scenario.input_delay
     boxed = []  # the boxed input of every step, for the plant's input delay
-    noisy = any(s > 0 for s in scenario.noise_std)
-    noise = (np.random.default_rng([seed, NOISE_STREAM]).standard_normal((N + 1, 3))
-             * np.array(scenario.noise_std)).tolist() if noisy else None
+    noise = noise_table(scenario, seed)
+    noisy = noise is not None
     step = scenario.model.step
 
     x, y, th = state = scenario.x0  # a tuple of floats (Scenario), as the plant's step returns
@@ -169,6 +168,15 @@ def simulate(controller: Controller, scenario: Scenario, seed: int = 0) -> Trace
                   controller)
 
 
+def noise_table(scenario: Scenario, seed: int) -> list | None:
+    """The measurement noise of a run with ``seed``: one (x, y, theta) triple per step 0..N (None when the
+    scenario has none); the stream every controller, and the Gymnasium environment, sees."""
+    if not any(s > 0 for s in scenario.noise_std):
+        return None
+    return (np.random.default_rng([seed, NOISE_STREAM]).standard_normal((scenario.steps + 1, 3))
+            * np.array(scenario.noise_std)).tolist()
+
+
 def _entry_points(controller: Controller):
     """(due, sample, advance) of a reset controller, each the innermost call that does the same work:
     the trigger's ``due`` for the base class's ``due``; ``update`` for the base class's ``sample`` when
@@ -193,7 +201,7 @@ def _two_reals(u) -> bool:
     return all(type(e) is float or isinstance(e, numbers.Real) and not isinstance(e, (bool, np.bool_)) for e in u)
 
 
-def _rows(tuples: list, width: int) -> np.ndarray:
+def tuple_rows(tuples: list, width: int) -> np.ndarray:
     """A list of equal-length tuples of floats as a (len, width) array (faster than np.array on a list)."""
     return np.fromiter(chain.from_iterable(tuples), float, width * len(tuples)).reshape(-1, width)
 
@@ -202,7 +210,7 @@ def _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls
            controller):
     """Assemble the arrays of a run that completed k steps (held inputs forward-filled from the steps
     app_k at which they started to act; zero before the first)."""
-    X = _rows(states[:k + 1], 3)
+    X = tuple_rows(states[:k + 1], 3)
     bad = ~np.isfinite(X).all(axis=1)
     if bad.any() and status == "ok":
         k = int(np.argmax(bad)) - 1
@@ -213,7 +221,7 @@ def _trace(scenario, states, k, upd_k, app_k, app_u, upd_dt, due_time, due_calls
     n_app = bisect_left(app_k, k)
     applied = np.zeros(k, dtype=bool)
     applied[np.fromiter(app_k, np.intp, len(app_k))[:n_app]] = True
-    held = np.vstack([np.zeros((1, 2)), _rows(app_u[:n_app], 2)])
+    held = np.vstack([np.zeros((1, 2)), tuple_rows(app_u[:n_app], 2)])
     u_cmd = held[np.cumsum(applied)]
     lim = scenario.limits
     u = np.clip(u_cmd, lim.lower, lim.upper)

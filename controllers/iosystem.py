@@ -32,9 +32,10 @@ from typing import Literal
 import numpy as np
 
 from lanebench.controllers.base import Controller, Problem
-from lanebench.controllers.registry import import_object, is_path, register
+from lanebench.controllers.registry import register
 from lanebench.plants.errors import ConfigError
 from lanebench.plants.frames import frame_error
+from lanebench.plants.plugins import import_object, is_path
 
 INPUTS = {"error": 3, "state": 8}  # number of C's inputs for each input convention
 
@@ -166,11 +167,12 @@ class IOSystem(Controller):
     def advance(self, t, x, u_applied, dt):
         if not self.sys.nstates:
             return
-        f, u_c, xc = self.sys.dynamics, self.signals(t, x), self.x_c
+        f, xc = self.sys.dynamics, self.x_c
         if self._every:
-            if self._step % self._every == 0:
-                self.x_c = np.asarray(f(t, xc, u_c), dtype=float)
+            if self._step % self._every == 0:  # C's own update, every T: its input only then
+                self.x_c = np.asarray(f(t, xc, self.signals(t, x)), dtype=float)
         else:
+            u_c = self.signals(t, x)
             h = 0.5 * dt
             k1 = f(t, xc, u_c)
             k2 = f(t + h, xc + h * k1, u_c)

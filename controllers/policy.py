@@ -25,10 +25,11 @@ from typing import Literal
 import numpy as np
 
 from lanebench.controllers.base import Controller, Problem
-from lanebench.controllers.registry import import_object, is_path, register
+from lanebench.controllers.registry import register
 from lanebench.plants import Limits
 from lanebench.plants.errors import ConfigError
 from lanebench.plants.frames import frame_error
+from lanebench.plants.plugins import import_object, is_path
 
 OBSERVATION = ("e_along", "e_cross", "e_heading", "lane_offset", "lane_margin", "v_d", "w_d", "phase")
 """Names of the observation's entries, in order."""

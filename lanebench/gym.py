@@ -30,12 +30,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from bisect import bisect_left
 
 import gymnasium
 import numpy as np
 
 from lanebench.compare.metrics import cost_rates, tracking_error
-from lanebench.compare.simulate import NOISE_STREAM, Trace
+from lanebench.compare.simulate import Trace, noise_table, tuple_rows
 from lanebench.compare.suite import load_suite
 from lanebench.controllers.base import Problem
 from lanebench.controllers.policy import OBSERVATION, observe, to_input
@@ -105,6 +106,7 @@ class LaneEnv(gymnasium.Env):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": 1.0 / (frame_skip * sc.dt)}  # agent steps per second
         self.problem = Problem.from_scenario(sc)
+        self._disturbance = sc.disturbance_steps().tolist()
 
         inf, r_hw, period = np.inf, sc.lane_half_width, sc.reference.period
         low = {"e_heading": -math.pi, "phase": 0.0}
@@ -124,11 +126,7 @@ class LaneEnv(gymnasium.Env):
         options = options or {}
         check_keys(options, ["x0"], "options.", "LaneEnv.reset")
         x0 = dataclasses.replace(sc, x0=options["x0"]).x0 if "x0" in options else sc.x0  # checked like x0 is
-        N = sc.steps
-        noisy = any(s > 0 for s in sc.noise_std)
-        self._noise = (np.random.default_rng([self.episode_seed, NOISE_STREAM]).standard_normal((N + 1, 3))
-                       * np.array(sc.noise_std)).tolist() if noisy else None
-        self._disturbance = sc.disturbance_steps().tolist()
+        self._noise = noise_table(sc, self.episode_seed)
         self._k = 0
         self._states = [tuple(x0)]
         self._margins = [float(sc.lane.margins(np.array([x0]))[0])]
@@ -204,9 +202,9 @@ class LaneEnv(gymnasium.Env):
         sc = self.scenario
         t = np.arange(k0, k1) * sc.dt
         lim = sc.limits
-        u = np.clip(np.array(self._cmd[k0:k1]), lim.lower, lim.upper)
+        u = np.clip(tuple_rows(self._cmd[k0:k1], 2), lim.lower, lim.upper)
         h = np.array(self._margins[k0:k1])
-        rates = cost_rates(sc, t, tracking_error(np.array(self._states[k0:k1]), sc.reference.states(t)), u, h)
+        rates = cost_rates(sc, t, tracking_error(tuple_rows(self._states[k0:k1], 3), sc.reference.states(t)), u, h)
         rate = rates[COSTS.index(self.cost)]
         cost = rate.sum() * sc.dt + self.outside_penalty * (h < 0).sum() * sc.dt
         return float(-cost - (self.exit_penalty if terminated else 0.0))
@@ -246,11 +244,11 @@ class LaneEnv(gymnasium.Env):
         """The episode so far as an engine Trace (``compare.metrics`` gives its table row; no timings)."""
         sc, k = self.scenario, self._k
         t = np.arange(k + 1) * sc.dt
-        u_cmd = np.array(self._cmd[:k], dtype=float).reshape(-1, 2)
+        u_cmd = tuple_rows(self._cmd[:k], 2)
         updated, applied = np.zeros(k, dtype=bool), np.zeros(k, dtype=bool)
-        updated[[i for i in self._requested if i < k]] = True
-        applied[[i for i in self._applied if i < k]] = True
-        return Trace(t=t, x=np.array(self._states[:k + 1]), x_ref=sc.reference.states(t),
+        updated[self._requested[:bisect_left(self._requested, k)]] = True  # steps in increasing order
+        applied[self._applied[:bisect_left(self._applied, k)]] = True
+        return Trace(t=t, x=tuple_rows(self._states[:k + 1], 3), x_ref=sc.reference.states(t),
                      u=np.clip(u_cmd, sc.limits.lower, sc.limits.upper), u_cmd=u_cmd, updated=updated,
                      update_time=np.zeros(0), due_time=0.0, due_calls=0, applied=applied)
 
