@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from lanebench.controllers.base import Controller, own_name
 from lanebench.plants.errors import ConfigError, LanebenchError, UnknownNameError
-from lanebench.plants.plugins import group_entry_points, import_object, is_path
+from lanebench.plants.plugins import group_entry_points, import_object, is_path, object_path
 
 ENTRY_POINT_GROUP = "lanebench.controllers"
 
@@ -39,11 +39,6 @@ _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
 
 class PluginError(LanebenchError, ImportError):
     """A registered controller could not be loaded, or its name is ambiguous."""
-
-
-def _path(target: str | type) -> str:
-    """``module:Class`` of a class, or the target string itself."""
-    return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
 
 
 @dataclass
@@ -76,11 +71,11 @@ class Entry:
     def _misfit(self, cls) -> str | None:
         """Why ``cls`` cannot be this entry's controller, or None."""
         if not (isinstance(cls, type) and issubclass(cls, Controller)):
-            return f"{_path(self.target)} is not a Controller subclass"
+            return f"{object_path(self.target)} is not a Controller subclass"
         own = own_name(cls)
         if own is None or own == self.name:
             return None
-        if self.source == "path" and any(_path(e.target) == _path(cls) for e in _claims().get(own, [])):
+        if self.source == "path" and any(object_path(e.target) == object_path(cls) for e in _claims().get(own, [])):
             return None  # a class the registry knows by its name, here by its path: it keeps the name
         return (f"{cls.__qualname__}.name = {own!r} differs from its registry name {self.name!r}; "
                 "remove the name attribute (the registry sets it) or make them equal")
@@ -96,7 +91,7 @@ def _claims() -> dict[str, list[Entry]]:
 
     def add(entry: Entry) -> None:
         found = claims.setdefault(entry.name, [])
-        if all(_path(e.target) != _path(entry.target) for e in found):
+        if all(object_path(e.target) != object_path(entry.target) for e in found):
             found.append(entry)
 
     for name, target in _BUILTINS.items():
@@ -124,12 +119,12 @@ def register(name: str, *, override: bool = False):
         if own is not None and own != name:
             raise ConfigError("name", own, f"{cls.__qualname__} is registered as {name!r}: "
                               "remove the name attribute (register sets it) or make them equal")
-        if _BUILTINS.get(name) == _path(cls):  # a built-in's module naming its class
+        if _BUILTINS.get(name) == object_path(cls):  # a built-in's module naming its class
             cls.name = name
             return cls
-        taken = [e for e in _claims().get(name, []) if _path(e.target) != _path(cls)]
+        taken = [e for e in _claims().get(name, []) if object_path(e.target) != object_path(cls)]
         if taken and not override:
-            raise ConfigError("name", name, f"is taken by {taken[0].source} ({_path(taken[0].target)}); "
+            raise ConfigError("name", name, f"is taken by {taken[0].source} ({object_path(taken[0].target)}); "
                               f"register({name!r}, override=True) replaces it")
         cls.name = name
         _REGISTERED[name] = cls
@@ -150,7 +145,7 @@ def available(check: bool = False) -> dict[str, Entry]:
             cls = _REGISTERED[name]
             entries[name] = Entry(name, f"registered:{cls.__module__} (override)", cls)
         elif len(found) > 1:
-            who = ", ".join(f"{e.source} ({_path(e.target)})" for e in found)
+            who = ", ".join(f"{e.source} ({object_path(e.target)})" for e in found)
             entries[name] = Entry(name, found[0].source, found[0].target,
                                   f"name claimed by {len(found)} classes: {who}; uninstall or rename one")
         else:

@@ -20,6 +20,11 @@ def is_path(kind: str) -> bool:
     return bool(_PATH.match(kind))
 
 
+def object_path(target: str | type) -> str:
+    """``module:Class`` of a class, or the target string itself."""
+    return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+
+
 def import_object(path: str):
     """The object at ``"package.module:attr.sub"``: the module imported, then the attributes looked up
     (whatever the import or the lookup raises, it raises)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from lanebench.plants.errors import ConfigError, UnknownNameError
-from lanebench.plants.plugins import group_entry_points, import_object, is_path
+from lanebench.plants.plugins import group_entry_points, import_object, is_path, object_path
 from lanebench.plants.references import Circle, Ellipse, FigureEight, Reference, Sine
 from lanebench.plants.waypoints import Waypoints
 
@@ -57,11 +57,7 @@ class ReferenceEntry:
 def _is_known(cls: type) -> bool:
     """Whether ``cls`` is what its own kind resolves to (a registered class named here by its path)."""
     entry = reference_kinds().get(cls.kind)
-    return entry is not None and entry.error is None and (entry.target is cls or entry.target == _path(cls))
-
-
-def _path(target: str | type) -> str:
-    return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+    return entry is not None and entry.error is None and (entry.target is cls or entry.target == object_path(cls))
 
 
 def reference_kinds(check: bool = False) -> dict[str, ReferenceEntry]:
@@ -73,8 +69,8 @@ def reference_kinds(check: bool = False) -> dict[str, ReferenceEntry]:
         if first is None:
             entries[ep.name] = ReferenceEntry(ep.name, source, ep.value)
         elif first.error is None:  # a built-in's kind, or a second plugin's: an error wherever it is used
-            first.error = (f"kind claimed by {first.source} ({_path(first.target)}) and by {source} ({ep.value}); "
-                           "uninstall or rename one")
+            first.error = (f"kind claimed by {first.source} ({object_path(first.target)}) and by {source} "
+                           f"({ep.value}); uninstall or rename one")
     if check:
         for entry in entries.values():
             try:

@@ -23,6 +23,7 @@ from scipy.spatial import cKDTree
 
 from lanebench.plants.errors import ConfigError, check_keys, check_number
 from lanebench.plants.frames import TAU, nearest_turn
+from lanebench.plants.plugins import object_path
 
 _SCALAR = math
 _ARRAY = np
@@ -37,7 +38,7 @@ class _PathKind:
     """``kind`` of a reference class that names none: its import path ``module:Class``."""
 
     def __get__(self, obj, cls) -> str:
-        return f"{cls.__module__}:{cls.__qualname__}"
+        return object_path(cls)
 
 
 @dataclass(frozen=True)
