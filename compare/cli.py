@@ -234,7 +234,7 @@ def cmd_list(args) -> int:
 
     entries = sorted(controllers.available(check=True).items())
     kinds = reference_kinds(check=True)
-    width = max(len(entry.source) for entry in [*dict(entries).values(), *kinds.values()])
+    width = max(len(entry.source) for entry in [*(e for _, e in entries), *kinds.values()])
     print("controllers:")
     for name, entry in entries:
         print(f"  {name:<16} {entry.source:<{width}}  {entry.status}")

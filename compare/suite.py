@@ -344,6 +344,7 @@ def _scenario_cases(row: dict, where: str, suite_seed: int, seeds: tuple[int, ..
     if "x0" not in base and isinstance(base.get("reference"), dict) and "kind" in base["reference"]:
         base["x0"] = _apply_draw(base, {"offset": 0.0})["x0"]  # on the centreline at t = 0
     spec = _scenario(base, where)
+    base["reference"] = spec["reference"]  # resolved (a track's points): draws never re-read a reference file
     draws = _sweep_draws(sweep, where + "sweep.", suite_seed, row["id"])
     cases = []
     for j, draw in enumerate(draws):

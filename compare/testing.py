@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from lanebench.compare.simulate import Trace, simulate
 from lanebench.controllers.base import Controller
 from lanebench.controllers.registry import is_path
-from lanebench.plants import Ellipse, Limits, Scenario
+from lanebench.plants import Ellipse, Lane, Limits, Reference, Scenario, make_reference
 from lanebench.plants.errors import ConfigError, LanebenchError
 
 
@@ -93,8 +93,6 @@ def check_reference(ref, params: dict | None = None, points: int = 200) -> None:
       ``points`` points near the path, a foot at least as close as the nearest of a dense sampling
       over three periods (brute force), where the offset is normal to the path.
     """
-    from lanebench.plants import Lane, Reference, make_reference
-
     if isinstance(ref, type):
         if not issubclass(ref, Reference):
             raise ConformanceError(f"{ref!r} is not a Reference subclass")
@@ -130,8 +128,9 @@ def check_reference(ref, params: dict | None = None, points: int = 200) -> None:
 
     dense = np.linspace(0.0, 3 * T, 30001)
     heading = ref.states(dense)[:, 2]
-    if np.abs(np.diff(heading)).max() > 1.5 * w_peak * (dense[1] - dense[0]) + 1e-9:
-        raise ConformanceError(f"{name}: theta_d jumps (largest step {np.abs(np.diff(heading)).max():.3g} rad)")
+    jump = np.abs(np.diff(heading)).max()
+    if jump > 1.5 * w_peak * (dense[1] - dense[0]) + 1e-9:
+        raise ConformanceError(f"{name}: theta_d jumps (largest step {jump:.3g} rad)")
     if not -math.pi < heading[0] <= math.pi:
         raise ConformanceError(f"{name}: theta_d(0) = {heading[0]} is not in (-pi, pi]")
     scalar = np.array([ref.state(float(x)) for x in t])

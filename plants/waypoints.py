@@ -231,17 +231,30 @@ class Waypoints(Reference):
         _, _, dx, dy, _, _ = self._curves(np.linspace(0.0, self.period, 20 * _GRID_POINTS))
         return float(np.abs(np.hypot(dx, dy) / self.speed - 1.0).max())
 
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.closed:  # the search grid (and its k-d tree) of points that project inside [0, T], once
+            object.__setattr__(self, "_ends", (self._curve(0.0, math), self._curve(self.period, math)))
+            grid = self._open_grid(0.0, self.period)
+            gx, gy, *_ = self._curves(grid)
+            object.__setattr__(self, "_grid_t", grid)
+            object.__setattr__(self, "_grid_tree", cKDTree(np.column_stack([gx, gy])))
+
+    def _open_grid(self, lo: float, hi: float) -> np.ndarray:
+        """Search grid over [lo, hi] [s] of an open track, _GRID_POINTS cells per period and one cell beyond."""
+        pad = self.period / _GRID_POINTS
+        return np.linspace(lo - pad, hi + pad, int(np.ceil((hi - lo) / self.period * _GRID_POINTS)) + 3)
+
     def _search_grid(self, P):
         if self.closed:
             return self._grid_t
         # an open track continues along its end tangents: cover the projections of P onto both rays
         T = self.period
-        (x0, y0, dx0, dy0, _, _), (x1, y1, dx1, dy1, _, _) = self._curve(0.0, math), self._curve(T, math)
+        (x0, y0, dx0, dy0, _, _), (x1, y1, dx1, dy1, _, _) = self._ends
         before = ((P[:, 0] - x0) * dx0 + (P[:, 1] - y0) * dy0).min() / (dx0 * dx0 + dy0 * dy0)
         after = ((P[:, 0] - x1) * dx1 + (P[:, 1] - y1) * dy1).max() / (dx1 * dx1 + dy1 * dy1)
         lo, hi = min(0.0, before), T + max(0.0, after)
-        pad = T / _GRID_POINTS
-        return np.linspace(lo - pad, hi + pad, int(np.ceil((hi - lo) / T * _GRID_POINTS)) + 3)
+        return self._grid_t if lo == 0.0 and hi == T else self._open_grid(lo, hi)
 
     @functools.lru_cache(maxsize=_CACHED)
     def clearance(self) -> tuple[float, float, float]:
